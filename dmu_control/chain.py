@@ -1,0 +1,702 @@
+"""Torsional chains: inertias, gears, spring-dampers, friction clutches, sources.
+
+This module holds **the** equations of motion of every model in the package.
+They are written once, over an array *backend* (:data:`NUMPY` or
+:data:`CASADI`), and evaluated
+
+* with numpy (floats or arrays) for post-processing and checks, and
+* with CasADi ``SX`` symbols for the simulator (compiled to CVODES), for the
+  linearisation (Jacobians) and for the optimal-control problem.
+
+Coordinates
+-----------
+Ideal gears are holonomic constraints and are eliminated when the chain is
+built: inertias joined by gears form a *cluster* with one coordinate; inertia
+``i`` turns at ``omega_i = r_i * omega_c(i)``.  Friction clutches that are
+*stuck* add the acceleration constraint ``r_a alpha_a - r_b alpha_b = 0``,
+enforced with a Lagrange multiplier, which *is* the torque the stuck clutch
+transmits (from side ``a`` to side ``b``)::
+
+    M alpha = Q - G^T lambda,      G alpha = 0
+
+Each clutch is in one of three modes, as in Modelica's
+``Rotational.Components.Clutch``: ``STUCK``, ``FORWARD`` (slip
+``omega_a - omega_b > 0``) or ``BACKWARD``.  Within a mode the right-hand side
+is smooth; the simulator locates mode changes as events.
+
+State vector ``x = [phi_c, omega_c, z, e]``: cluster angles, cluster speeds,
+auxiliary states (hydraulic pressure, governor integrator) and energy
+quadratures (work of every source, dissipation of every damper and clutch),
+the latter used for the energy balance.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+
+from .errors import ModelError
+
+# --------------------------------------------------------------------------
+# Backends
+# --------------------------------------------------------------------------
+
+NUMPY = SimpleNamespace(
+    name="numpy",
+    fmax=np.maximum,
+    fmin=np.minimum,
+    fabs=np.abs,
+    sqrt=np.sqrt,
+    if_else=lambda c, a, b: np.where(c, a, b),
+    sign=np.sign,
+)
+"""Numeric backend: floats or numpy arrays (vectorised over samples)."""
+
+CASADI = SimpleNamespace(
+    name="casadi",
+    fmax=ca.fmax,
+    fmin=ca.fmin,
+    fabs=ca.fabs,
+    sqrt=ca.sqrt,
+    if_else=ca.if_else,
+    sign=ca.sign,
+)
+"""Symbolic backend: CasADi ``SX``/``MX`` expressions."""
+
+Backend = SimpleNamespace
+
+STUCK, FORWARD, BACKWARD = 0, 1, -1
+ClutchMode = Literal[0, 1, -1]
+MODE_NAMES = {STUCK: "stuck", FORWARD: "forward", BACKWARD: "backward"}
+
+
+# --------------------------------------------------------------------------
+# Tables
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Table1D:
+    """Piecewise-linear table, held constant outside its range.
+
+    Written as a sum of ramps so that the same expression evaluates with
+    numpy and with CasADi symbols (no interpolant object needed).
+
+    Parameters
+    ----------
+    x, y : sequence of float
+        Strictly increasing breakpoints and the values at them.
+    """
+
+    x: tuple[float, ...]
+    y: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.x) != len(self.y) or len(self.x) < 1:
+            raise ValueError("table needs equally many x and y values (at least one)")
+        if any(b <= a for a, b in zip(self.x, self.x[1:])):
+            raise ValueError("table breakpoints must be strictly increasing")
+
+    @classmethod
+    def constant(cls, value: float) -> Table1D:
+        """A table with a single value."""
+        return cls((0.0,), (float(value),))
+
+    def __call__(self, bk: Backend, q: Any) -> Any:
+        x, y = self.x, self.y
+        if len(x) == 1:
+            return y[0] + 0.0 * q
+        qc = bk.fmin(bk.fmax(q, x[0]), x[-1])
+        slopes = [(y[i + 1] - y[i]) / (x[i + 1] - x[i]) for i in range(len(x) - 1)]
+        out = y[0] + slopes[0] * (qc - x[0])
+        for i in range(1, len(slopes)):
+            ds = slopes[i] - slopes[i - 1]
+            if ds != 0.0:
+                out = out + ds * bk.fmax(qc - x[i], 0.0)
+        return out
+
+    def numeric(self, q: float | np.ndarray) -> float | np.ndarray:
+        """Evaluate with numpy (same as ``np.interp`` inside the range)."""
+        return np.interp(q, self.x, self.y)
+
+
+# --------------------------------------------------------------------------
+# Elements
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Inertia:
+    """A rotating inertia.
+
+    Parameters
+    ----------
+    name : str
+        Unique name.
+    J : float
+        Moment of inertia, kg m^2 (> 0).
+    phi0, omega0 : float
+        Initial angle (rad) and speed (rad/s).  Inertias joined by gears must
+        have consistent initial values; the cluster takes its reference
+        inertia's values.
+    """
+
+    name: str
+    J: float
+    phi0: float = 0.0
+    omega0: float = 0.0
+
+
+@dataclass(frozen=True)
+class Gear:
+    """Ideal, lossless gear: ``omega_a = ratio * omega_b``."""
+
+    name: str
+    a: str
+    b: str
+    ratio: float
+
+
+@dataclass(frozen=True)
+class SpringDamper:
+    """Linear spring-damper between inertias ``a`` and ``b`` (``None`` = ground).
+
+    Torque on ``a`` is ``-(k (phi_a - phi_b) + d (omega_a - omega_b))`` and the
+    opposite on ``b``.
+
+    Parameters
+    ----------
+    k : float
+        Stiffness, N m/rad (>= 0).
+    d : float
+        Viscous damping of the relative motion, N m s/rad (>= 0).
+    role : str
+        ``"coupling"`` for a flexible coupling, ``"loss"`` for viscous
+        passive resistance (the paper's b1, b2).
+    """
+
+    name: str
+    a: str
+    b: str | None
+    k: float = 0.0
+    d: float = 0.0
+    role: str = "coupling"
+
+
+@dataclass(frozen=True)
+class FrictionClutch:
+    """Friction clutch between ``a`` and ``b`` (a brake when ``b`` is ``None``).
+
+    Sliding torque (from ``a`` to ``b``):
+    ``sign(w_rel) * mu(|w_rel|) * cgeo * F_n``; static capacity
+    ``peak * mu(0) * cgeo * F_n`` (Modelica ``Clutch`` semantics with
+    ``cgeo = n R_c``).
+
+    Parameters
+    ----------
+    normal_force : callable
+        ``normal_force(bk, env) -> F_n`` in N (>= 0); e.g. ``S*max(p-p_kiss,0)``.
+    mu : Table1D
+        Kinetic friction coefficient vs slip speed |w_rel| (rad/s).
+    cgeo : float
+        Geometry factor ``n * R_c`` in m (friction surfaces times mean radius).
+    peak : float
+        Static / kinetic ratio ``mu_s / mu_k(0)`` (>= 1).
+    role : str
+        ``"clutch"`` or ``"resistance"`` (rolling resistance as a brake).
+    """
+
+    name: str
+    a: str
+    b: str | None
+    normal_force: Callable[[Backend, Env], Any]
+    mu: Table1D
+    cgeo: float
+    peak: float = 1.0
+    role: str = "clutch"
+
+    def kinetic_capacity(self, bk: Backend, env: Env, w_rel_abs: Any) -> Any:
+        return self.mu(bk, w_rel_abs) * self.cgeo * self.normal_force(bk, env)
+
+    def static_capacity(self, bk: Backend, env: Env) -> Any:
+        return self.peak * self.mu.y[0] * self.cgeo * self.normal_force(bk, env)
+
+
+@dataclass(frozen=True)
+class TorqueCoupling:
+    """A torque pair without sign or stick phase: ``-T`` on ``a``, ``+T`` on ``b``.
+
+    This is the lamellar clutch *as printed* in the paper (eq. 9/10, M_c =
+    S p f n R_c), kept for reproduction only.
+    """
+
+    name: str
+    a: str
+    b: str
+    torque: Callable[[Backend, Env], Any]
+    role: str = "clutch"
+
+
+@dataclass(frozen=True)
+class TorqueSource:
+    """An external torque on one inertia, ``torque(bk, env)`` in N m.
+
+    ``role`` groups sources for the energy balance (``"engine"``,
+    ``"resistance"``, ``"input"``).
+    """
+
+    name: str
+    inertia: str
+    torque: Callable[[Backend, Env], Any]
+    role: str = "engine"
+
+
+@dataclass(frozen=True)
+class AuxState:
+    """A first-order auxiliary state (hydraulic pressure, governor integrator).
+
+    ``deriv(bk, env)`` returns its time derivative.
+    """
+
+    name: str
+    x0: float
+    deriv: Callable[[Backend, Env], Any]
+
+
+Element = SpringDamper | FrictionClutch | TorqueCoupling | TorqueSource
+
+
+class Env:
+    """What element functions may read: time, speeds, angles, aux states, inputs."""
+
+    def __init__(self, t: Any, phi: dict, omega: dict, z: dict, u: dict) -> None:
+        self.t = t
+        self._phi = phi
+        self._omega = omega
+        self._z = z
+        self._u = u
+
+    def omega(self, name: str | None) -> Any:
+        """Speed of inertia ``name`` (0 for ground)."""
+        return 0.0 if name is None else self._omega[name]
+
+    def phi(self, name: str | None) -> Any:
+        """Angle of inertia ``name`` (0 for ground)."""
+        return 0.0 if name is None else self._phi[name]
+
+    def aux(self, name: str) -> Any:
+        """Value of auxiliary state ``name``."""
+        return self._z[name]
+
+    def u(self, name: str) -> Any:
+        """Value of input ``name``."""
+        return self._u[name]
+
+
+# --------------------------------------------------------------------------
+# The chain
+# --------------------------------------------------------------------------
+
+
+@dataclass
+class Chain:
+    """A torsional chain built from elements; see :class:`ChainBuilder`.
+
+    Attributes
+    ----------
+    inertias : list of Inertia
+    gears, springs, clutches, couplings, sources, aux : lists of elements
+    inputs : dict
+        Input names and nominal values (e.g. ``{"p_cmd": 0.0}``).
+    """
+
+    inertias: list[Inertia]
+    gears: list[Gear] = field(default_factory=list)
+    springs: list[SpringDamper] = field(default_factory=list)
+    clutches: list[FrictionClutch] = field(default_factory=list)
+    couplings: list[TorqueCoupling] = field(default_factory=list)
+    sources: list[TorqueSource] = field(default_factory=list)
+    aux: list[AuxState] = field(default_factory=list)
+    inputs: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._index = {j.name: i for i, j in enumerate(self.inertias)}
+        self._validate()
+        self._build_clusters()
+
+    # -- topology -------------------------------------------------------------
+
+    def _validate(self) -> None:
+        names = [j.name for j in self.inertias]
+        if len(set(names)) != len(names):
+            raise ModelError("inertia names must be unique")
+        for j in self.inertias:
+            if not (math.isfinite(j.J) and j.J > 0.0):
+                raise ModelError(f"inertia {j.name!r}: J must be positive and finite (singular mass matrix)")
+        ends: list[tuple[str, str | None]] = []
+        for g in self.gears:
+            ends.append((g.name, g.a))
+            ends.append((g.name, g.b))
+            if not (math.isfinite(g.ratio) and g.ratio != 0.0):
+                raise ModelError(f"gear {g.name!r}: ratio must be finite and non-zero")
+        for e in [*self.springs, *self.clutches, *self.couplings]:
+            ends.append((e.name, e.a))
+            if e.b is not None:
+                ends.append((e.name, e.b))
+        for s in self.sources:
+            ends.append((s.name, s.inertia))
+        for el, n in ends:
+            if n not in self._index:
+                raise ModelError(f"element {el!r} refers to unknown inertia {n!r}")
+        for s in self.springs:
+            if s.k < 0 or s.d < 0 or not (math.isfinite(s.k) and math.isfinite(s.d)):
+                raise ModelError(f"spring-damper {s.name!r}: k and d must be finite and >= 0")
+        for c in self.clutches:
+            if not (c.cgeo > 0 and c.peak >= 1.0):
+                raise ModelError(f"clutch {c.name!r}: cgeo must be > 0 and peak >= 1")
+
+    def _build_clusters(self) -> None:
+        n = len(self.inertias)
+        cluster = [-1] * n
+        ratio = [1.0] * n
+        adj: dict[int, list[tuple[int, float]]] = {i: [] for i in range(n)}
+        for g in self.gears:
+            ia, ib = self._index[g.a], self._index[g.b]
+            adj[ia].append((ib, 1.0 / g.ratio))  # omega_b = omega_a / ratio
+            adj[ib].append((ia, g.ratio))
+        nc = 0
+        for root in range(n):
+            if cluster[root] >= 0:
+                continue
+            cluster[root], ratio[root] = nc, 1.0
+            stack = [root]
+            while stack:
+                i = stack.pop()
+                for j, r in adj[i]:
+                    rj = ratio[i] * r
+                    if cluster[j] < 0:
+                        cluster[j], ratio[j] = nc, rj
+                        stack.append(j)
+                    elif abs(ratio[j] - rj) > 1e-12 * abs(rj):
+                        raise ModelError("gears form a loop with inconsistent ratios")
+            nc += 1
+        self.n_clusters = nc
+        self.cluster_of = cluster
+        self.ratio_of = ratio
+        # Reference inertia of each cluster = the first one (ratio 1).
+        self.cluster_ref = [cluster.index(c) for c in range(nc)]
+        M = np.zeros(nc)
+        for i, j in enumerate(self.inertias):
+            M[cluster[i]] += j.J * ratio[i] ** 2
+        self.cluster_mass = M
+        for c in self.clutches:
+            a = self._index[c.a]
+            if c.b is not None and cluster[a] == cluster[self._index[c.b]]:
+                raise ModelError(f"clutch {c.name!r} joins two inertias that gears already lock together")
+
+    # -- sizes and layout -----------------------------------------------------
+
+    @property
+    def energy_keys(self) -> list[str]:
+        """Names of the energy quadratures, in state order."""
+        keys = [f"W:{s.name}" for s in self.sources]
+        keys += [f"D:{s.name}" for s in self.springs if s.d > 0]
+        keys += [f"D:{c.name}" for c in self.clutches]
+        keys += [f"D:{c.name}" for c in self.couplings]
+        return keys
+
+    @property
+    def nx(self) -> int:
+        return 2 * self.n_clusters + len(self.aux) + len(self.energy_keys)
+
+    @property
+    def state_names(self) -> list[str]:
+        names = [f"phi:{self.inertias[r].name}" for r in self.cluster_ref]
+        names += [f"omega:{self.inertias[r].name}" for r in self.cluster_ref]
+        names += [f"z:{a.name}" for a in self.aux]
+        names += self.energy_keys
+        return names
+
+    def inertia_index(self, name: str) -> int:
+        return self._index[name]
+
+    def x0(self) -> np.ndarray:
+        """Initial state from the inertias' and aux states' initial values."""
+        nc = self.n_clusters
+        x = np.zeros(self.nx)
+        for c, r in enumerate(self.cluster_ref):
+            x[c] = self.inertias[r].phi0
+            x[nc + c] = self.inertias[r].omega0
+        for i, a in enumerate(self.aux):
+            x[2 * nc + i] = a.x0
+        return x
+
+    # -- the equations --------------------------------------------------------
+
+    def _split(self, x: Any) -> tuple[list, list, list]:
+        nc, na = self.n_clusters, len(self.aux)
+        phi_c = [x[i] for i in range(nc)]
+        om_c = [x[nc + i] for i in range(nc)]
+        z = [x[2 * nc + i] for i in range(na)]
+        return phi_c, om_c, z
+
+    def env(self, t: Any, x: Any, u: Mapping[str, Any]) -> Env:
+        """Build the element environment for state ``x`` at time ``t``."""
+        phi_c, om_c, z = self._split(x)
+        phi = {j.name: self.ratio_of[i] * phi_c[self.cluster_of[i]] for i, j in enumerate(self.inertias)}
+        om = {j.name: self.ratio_of[i] * om_c[self.cluster_of[i]] for i, j in enumerate(self.inertias)}
+        zz = {a.name: z[i] for i, a in enumerate(self.aux)}
+        uu = dict(self.inputs)
+        uu.update(u)
+        return Env(t, phi, om, zz, uu)
+
+    def _row(self, a: str | None, b: str | None) -> np.ndarray:
+        """Constraint row for ``omega_a - omega_b`` in cluster coordinates."""
+        g = np.zeros(self.n_clusters)
+        for name, sgn in ((a, 1.0), (b, -1.0)):
+            if name is not None:
+                i = self._index[name]
+                g[self.cluster_of[i]] += sgn * self.ratio_of[i]
+        return g
+
+    def evaluate(
+        self,
+        bk: Backend,
+        t: Any,
+        x: Any,
+        u: Mapping[str, Any] | None = None,
+        modes: Sequence[int] | None = None,
+        *,
+        concat: Callable[[list], Any] | None = None,
+    ) -> dict[str, Any]:
+        """Evaluate the equations of motion in a given clutch mode.
+
+        Parameters
+        ----------
+        bk : Backend
+            :data:`NUMPY` or :data:`CASADI`.
+        t : float or SX
+            Time, s.
+        x : sequence
+            State vector (see module docstring).
+        u : mapping, optional
+            Input values by name; missing ones take their nominal values.
+        modes : sequence of int, optional
+            Mode of each friction clutch (``STUCK``, ``FORWARD``, ``BACKWARD``);
+            default all ``FORWARD``/``BACKWARD`` by the sign of the slip is *not*
+            assumed: the default is all sliding forward.
+        concat : callable, optional
+            How to stack the derivative list (``ca.vertcat`` for CasADi);
+            default returns a list.
+
+        Returns
+        -------
+        dict
+            ``xdot`` (state derivative), ``alpha`` (dict of inertia
+            accelerations), ``torque`` (dict of element torques, sign
+            convention of each element), ``lam`` (transmitted torque of each
+            stuck clutch), ``slip`` (dict of clutch slip speeds), ``cap``
+            (static capacities), ``env``.
+        """
+        u = {} if u is None else u
+        modes = [FORWARD] * len(self.clutches) if modes is None else list(modes)
+        env = self.env(t, x, u)
+        nc = self.n_clusters
+        Q = [0.0 * env.t for _ in range(nc)]  # generalised torques per cluster
+        torque: dict[str, Any] = {}
+        power: dict[str, Any] = {}
+
+        def apply(name: str | None, tq: Any) -> None:
+            if name is not None:
+                i = self._index[name]
+                c = self.cluster_of[i]
+                Q[c] = Q[c] + self.ratio_of[i] * tq
+
+        for s in self.sources:
+            tq = s.torque(bk, env)
+            torque[s.name] = tq
+            apply(s.inertia, tq)
+            power[f"W:{s.name}"] = tq * env.omega(s.inertia)
+        for s in self.springs:
+            dphi = env.phi(s.a) - env.phi(s.b)
+            dw = env.omega(s.a) - env.omega(s.b)
+            tq = s.k * dphi + s.d * dw
+            torque[s.name] = tq
+            apply(s.a, -tq)
+            apply(s.b, tq)
+            if s.d > 0:
+                power[f"D:{s.name}"] = s.d * dw * dw
+        for cpl in self.couplings:
+            tq = cpl.torque(bk, env)
+            torque[cpl.name] = tq
+            apply(cpl.a, -tq)
+            apply(cpl.b, tq)
+            power[f"D:{cpl.name}"] = tq * (env.omega(cpl.a) - env.omega(cpl.b))
+        slip: dict[str, Any] = {}
+        cap: dict[str, Any] = {}
+        stuck: list[int] = []
+        for j, (c, m) in enumerate(zip(self.clutches, modes)):
+            dw = env.omega(c.a) - env.omega(c.b)
+            slip[c.name] = dw
+            cap[c.name] = c.static_capacity(bk, env)
+            if m == STUCK:
+                stuck.append(j)
+                power[f"D:{c.name}"] = 0.0 * env.t
+                continue
+            # In a sliding mode the sign is the mode's, not sign(dw): the
+            # right-hand side stays smooth up to the event that ends the mode.
+            tq = m * c.kinetic_capacity(bk, env, m * dw)
+            torque[c.name] = tq
+            apply(c.a, -tq)
+            apply(c.b, tq)
+            power[f"D:{c.name}"] = tq * dw
+
+        Minv = 1.0 / self.cluster_mass
+        lam: dict[str, Any] = {}
+        if stuck:
+            G = np.array([self._row(self.clutches[j].a, self.clutches[j].b) for j in stuck])
+            # lambda = (G M^-1 G^T)^-1 G M^-1 Q ; the Schur complement is numeric.
+            S = (G * Minv) @ G.T
+            Sinv = np.linalg.inv(S)
+            W = Sinv @ (G * Minv)  # lambda = W Q
+            for r, j in enumerate(stuck):
+                lj = 0.0 * env.t
+                for c in range(nc):
+                    if W[r, c] != 0.0:
+                        lj = lj + W[r, c] * Q[c]
+                c_el = self.clutches[j]
+                lam[c_el.name] = lj
+                torque[c_el.name] = lj
+            for r, j in enumerate(stuck):
+                for c in range(nc):
+                    if G[r, c] != 0.0:
+                        Q[c] = Q[c] - G[r, c] * lam[self.clutches[j].name]
+        acc_c = [Q[c] * Minv[c] for c in range(nc)]
+        alpha = {jn.name: self.ratio_of[i] * acc_c[self.cluster_of[i]] for i, jn in enumerate(self.inertias)}
+        _, om_c, _ = self._split(x)
+        zdot = [a.deriv(bk, env) for a in self.aux]
+        edot = [power[k] for k in self.energy_keys]
+        xdot = [*om_c, *acc_c, *zdot, *edot]
+        if concat is not None:
+            xdot = concat(xdot)
+        return {
+            "xdot": xdot,
+            "alpha": alpha,
+            "torque": torque,
+            "lam": lam,
+            "slip": slip,
+            "cap": cap,
+            "env": env,
+        }
+
+    # -- energies ----------------------------------------------------------------
+
+    def kinetic_energy(self, x: np.ndarray) -> np.ndarray:
+        """Kinetic energy, J (x may be a matrix with states in rows)."""
+        nc = self.n_clusters
+        return sum(0.5 * self.cluster_mass[c] * np.asarray(x[nc + c]) ** 2 for c in range(nc))
+
+    def potential_energy(self, x: np.ndarray) -> np.ndarray:
+        """Elastic energy stored in the springs, J."""
+        env = self.env(0.0, x, {})
+        out = 0.0 * np.asarray(x[0], dtype=float)
+        for s in self.springs:
+            out = out + 0.5 * s.k * (env.phi(s.a) - env.phi(s.b)) ** 2
+        return out
+
+    # -- linear structure (for the modal analysis) --------------------------------
+
+    def mass_matrix(self) -> np.ndarray:
+        """Reduced (cluster) mass matrix, diagonal, kg m^2."""
+        return np.diag(self.cluster_mass)
+
+    def constraint_rows(self, clutch_names: Sequence[str]) -> np.ndarray:
+        """Rows ``G`` such that ``G omega_c = 0`` locks the named clutches."""
+        by = {c.name: c for c in self.clutches}
+        return np.array([self._row(by[n].a, by[n].b) for n in clutch_names]).reshape(-1, self.n_clusters)
+
+
+class ChainBuilder:
+    """Fluent builder for :class:`Chain`.
+
+    Examples
+    --------
+    Two inertias joined by a friction clutch pressed with a constant 2 kN:
+
+    >>> from dmu_control.chain import ChainBuilder, Table1D
+    >>> b = ChainBuilder()
+    >>> b.inertia("engine", J=2.0, omega0=80.0)
+    >>> b.inertia("load", J=30.0)
+    >>> b.clutch("clutch", "engine", "load", normal_force=lambda bk, env: 2000.0,
+    ...          mu=Table1D.constant(0.1), cgeo=10 * 0.12, peak=1.2)
+    >>> chain = b.build()
+    >>> chain.n_clusters
+    2
+    """
+
+    def __init__(self) -> None:
+        self._inertias: list[Inertia] = []
+        self._gears: list[Gear] = []
+        self._springs: list[SpringDamper] = []
+        self._clutches: list[FrictionClutch] = []
+        self._couplings: list[TorqueCoupling] = []
+        self._sources: list[TorqueSource] = []
+        self._aux: list[AuxState] = []
+        self._inputs: dict[str, float] = {}
+
+    def inertia(self, name: str, J: float, phi0: float = 0.0, omega0: float = 0.0) -> None:
+        """Add an inertia (kg m^2) with initial angle (rad) and speed (rad/s)."""
+        self._inertias.append(Inertia(name, float(J), float(phi0), float(omega0)))
+
+    def gear(self, name: str, a: str, b: str, ratio: float) -> None:
+        """Add an ideal gear, ``omega_a = ratio * omega_b``."""
+        self._gears.append(Gear(name, a, b, float(ratio)))
+
+    def spring_damper(self, name: str, a: str, b: str | None, k: float = 0.0, d: float = 0.0,
+                      role: str = "coupling") -> None:
+        """Add a spring-damper (k in N m/rad, d in N m s/rad); ``b=None`` is ground."""
+        self._springs.append(SpringDamper(name, a, b, float(k), float(d), role))
+
+    def damper(self, name: str, a: str, d: float) -> None:
+        """Add a viscous loss to ground (a passive resistance, N m s/rad)."""
+        self.spring_damper(name, a, None, 0.0, d, role="loss")
+
+    def clutch(self, name: str, a: str, b: str | None, *, normal_force: Callable[[Backend, Env], Any],
+               mu: Table1D, cgeo: float, peak: float = 1.0, role: str = "clutch") -> None:
+        """Add a friction clutch (``b=None``: a brake to ground)."""
+        self._clutches.append(FrictionClutch(name, a, b, normal_force, mu, float(cgeo), float(peak), role))
+
+    def brake(self, name: str, a: str, **kw: Any) -> None:
+        """Add a friction brake to ground; same keywords as :meth:`clutch`."""
+        self.clutch(name, a, None, **kw)
+
+    def coupling(self, name: str, a: str, b: str, torque: Callable[[Backend, Env], Any],
+                 role: str = "clutch") -> None:
+        """Add a signless torque pair (the paper's printed lamellar clutch)."""
+        self._couplings.append(TorqueCoupling(name, a, b, torque, role))
+
+    def torque(self, name: str, inertia: str, torque: Callable[[Backend, Env], Any],
+               role: str = "engine") -> None:
+        """Add an external torque ``torque(bk, env)`` on an inertia."""
+        self._sources.append(TorqueSource(name, inertia, torque, role))
+
+    def aux_state(self, name: str, x0: float, deriv: Callable[[Backend, Env], Any]) -> None:
+        """Add an auxiliary first-order state."""
+        self._aux.append(AuxState(name, float(x0), deriv))
+
+    def input(self, name: str, nominal: float = 0.0) -> None:
+        """Declare a named input with its nominal value."""
+        self._inputs[name] = float(nominal)
+
+    def build(self) -> Chain:
+        """Return the chain (validated; gears eliminated into clusters)."""
+        return Chain(
+            list(self._inertias), list(self._gears), list(self._springs), list(self._clutches),
+            list(self._couplings), list(self._sources), list(self._aux), dict(self._inputs),
+        )

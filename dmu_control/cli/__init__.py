@@ -1,0 +1,60 @@
+"""Command-line interface: ``dmu-control <command> ...``.
+
+Each subcommand lives in its own module of this package and exposes
+``ORDER`` (position in ``--help``) and ``register(subparsers)``; the module
+only parses arguments, calls the library and writes files.  Errors the user
+can fix are printed as one line with exit code 2 (bad input) or 3
+(infeasible design); anything else is a bug (exit 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+import traceback
+from collections.abc import Sequence
+
+from ..errors import EXIT_BUG, DmuError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every subcommand found in this package."""
+    from .. import __version__
+
+    p = argparse.ArgumentParser(prog="dmu-control", description="Clutch engagement design for DMU railcars.")
+    p.add_argument("--version", action="version", version=f"dmu-control {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    mods = []
+    for info in pkgutil.iter_modules(__path__):
+        if info.name.startswith("_"):
+            continue
+        mod = importlib.import_module(f"{__name__}.{info.name}")
+        if hasattr(mod, "register"):
+            mods.append(mod)
+    for mod in sorted(mods, key=lambda m: (getattr(m, "ORDER", 100), m.__name__)):
+        mod.register(sub)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (0 ok, 1 bug, 2 bad input, 3 infeasible)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except DmuError as exc:
+        print(f"dmu-control: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("dmu-control: interrupted", file=sys.stderr)
+        return 130
+    except Exception:  # a bug: say so, with the traceback for the report
+        traceback.print_exc()
+        print("dmu-control: internal error (a bug; please report it with the traceback above)", file=sys.stderr)
+        return EXIT_BUG
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,69 @@
+"""Argument helpers shared by the subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from ..errors import InputError
+from ..scenario import DEFAULT_SCENARIO, Scenario, check_gear, load, resolve
+
+
+def add_scenario_arg(p: argparse.ArgumentParser, optional: bool = False) -> None:
+    """Positional SCENARIO: a path or the name of a shipped scenario."""
+    if optional:
+        p.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                       help=f"scenario file or shipped name (default {DEFAULT_SCENARIO})")
+    else:
+        p.add_argument("scenario", help="scenario TOML file, or the name of a shipped scenario")
+
+
+def load_scenario(args: argparse.Namespace) -> Scenario:
+    """Load the scenario named on the command line, with ``--gear`` applied."""
+    sc = load(resolve(args.scenario))
+    gear = getattr(args, "gear", None)
+    if gear is not None:
+        check_gear(sc, gear)
+        sc = sc.with_gear(gear)
+    return sc
+
+
+def positive_float(name: str):
+    """argparse type: a finite number > 0 (one-line error otherwise)."""
+
+    def conv(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (v > 0 and v < float("inf")):
+            raise argparse.ArgumentTypeError(f"{name} must be positive and finite, got {text!r}")
+        return v
+
+    return conv
+
+
+def nonneg_float(name: str):
+    """argparse type: a finite number >= 0."""
+
+    def conv(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (v >= 0 and v < float("inf")):
+            raise argparse.ArgumentTypeError(f"{name} must be >= 0 and finite, got {text!r}")
+        return v
+
+    return conv
+
+
+def progress(args: Any, msg: str) -> None:
+    """A stage message on stderr unless ``--quiet``."""
+    if not getattr(args, "quiet", False):
+        print(f"[dmu-control] {msg}", file=sys.stderr, flush=True)
+
+
+def bad_cli(key: str, reason: str) -> InputError:
+    return InputError("command line", key, reason)

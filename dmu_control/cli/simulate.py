@@ -1,0 +1,52 @@
+"""``dmu-control simulate SCENARIO --clutch ... --out DIR``."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..io_results import timeseries_columns
+from ..metrics import compute_metrics
+from ..output import csv_text, staged_output
+from ..powertrain import VARIANTS, build_drive
+from ..provenance import provenance
+from ..schedule import read_csv
+from ..simulate import Simulator
+from ._common import add_scenario_arg, load_scenario, positive_float, progress
+
+ORDER = 20
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="event-exact start-up simulation: timeseries.csv, metrics.json, figure")
+    add_scenario_arg(p)
+    p.add_argument("--clutch", choices=VARIANTS, default="lamellar",
+                   help="flexible (eq. 7), lamellar (stick-slip) or lamellar-paper (eq. 10 as printed)")
+    p.add_argument("--gear", type=int, default=None, help="gear (1-based; default the scenario's)")
+    p.add_argument("--pressure", metavar="FILE.csv", default=None,
+                   help="commanded pressure schedule, columns t_s,p_bar (default the scenario's)")
+    p.add_argument("--t-end", type=positive_float("--t-end"), default=None, help="simulated time, s")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    sc = load_scenario(args)
+    schedule = None
+    if args.pressure:
+        schedule = read_csv(args.pressure, sc.clutch.max_pressure if sc.clutch else None)
+    drive = build_drive(sc, args.clutch, schedule=schedule)
+    progress(args, f"simulating {sc.name}, {args.clutch} clutch, gear {drive.gear}")
+    res = Simulator(drive).run(args.t_end)
+    metrics = compute_metrics(res)
+    from ..report.figures import save, startup_figure
+
+    with staged_output(args.out) as st:
+        st.write_text("timeseries.csv", csv_text(timeseries_columns(res)))
+        st.write_json("metrics.json", {**metrics, "clutch": args.clutch, "gear": drive.gear,
+                                        "provenance": provenance(sc)})
+        save(startup_figure(res), st.path("startup"))
+    lk = metrics["lockup_time_s"]
+    progress(args, f"wrote {args.out}/timeseries.csv, metrics.json, startup.png"
+             + (f"; lock-up at {lk:.3f} s" if lk is not None else ""))
+    return 0

@@ -1,0 +1,45 @@
+"""Series and metrics of a simulation as the public CSV / JSON files."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .chain import MODE_NAMES
+from .simulate import SimulationResult
+from .units import BAR, RPM
+
+#: ``timeseries.csv`` columns: name -> (output key, scale to the unit in the name).
+TIMESERIES_COLUMNS: dict[str, tuple[str, float]] = {
+    "Mk_Nm": ("Mk", 1.0),
+    "Mr_Nm": ("Mr", 1.0),
+    "Mt_Nm": ("Mt", 1.0),
+    "Mpr_Nm": ("Mpr", 1.0),
+    "Mc_Nm": ("Mc", 1.0),
+    "n1_rpm": ("n1", 1.0 / RPM),
+    "n2_rpm": ("n2", 1.0 / RPM),
+    "dphi_rad": ("dphi", 1.0),
+    "slip_rad_s": ("slip", 1.0),
+    "v_m_s": ("v", 1.0),
+    "a_m_s2": ("a", 1.0),
+    "jerk_m_s3": ("jerk", 1.0),
+    "p_bar": ("p", 1.0 / BAR),
+    "P_slip_W": ("P_slip", 1.0),
+    "p_cmd_bar": ("p_cmd", 1.0 / BAR),
+    "F_traction_N": ("F_traction", 1.0),
+}
+
+
+def timeseries_columns(res: SimulationResult) -> dict[str, object]:
+    """Columns of ``timeseries.csv`` (``t_s`` first; clutch mode last)."""
+    cols: dict[str, object] = {"t_s": res.t}
+    for name, (key, scale) in TIMESERIES_COLUMNS.items():
+        cols[name] = res.y[key] * scale
+    for j, c in enumerate(res.drive.chain.clutches):
+        cols[f"mode_{c.name}"] = [MODE_NAMES[int(m)] for m in res.modes[:, j]] if res.modes.size else []
+    return cols
+
+
+def to_numpy_table(res: SimulationResult) -> np.ndarray:
+    """The numeric columns as one array (rows = samples)."""
+    cols = timeseries_columns(res)
+    return np.column_stack([np.asarray(v, float) for k, v in cols.items() if not k.startswith("mode_")])

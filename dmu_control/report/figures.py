@@ -1,0 +1,73 @@
+"""Figures (matplotlib, Agg): the paper's Fig. 4 / Fig. 5 waveforms and helpers.
+
+Figures are written as PNG (no time stamp, byte-stable) and SVG.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from ..simulate import SimulationResult  # noqa: E402
+from ..units import BAR, RPM  # noqa: E402
+
+STYLE = str(Path(__file__).with_name("dmu.mplstyle"))
+
+
+def save(fig: Figure, stem: Path) -> list[Path]:
+    """Save ``fig`` as ``stem.png`` and ``stem.svg`` without time stamps; close it."""
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    png, svg = stem.with_suffix(".png"), stem.with_suffix(".svg")
+    fig.savefig(png, metadata={"Software": None})
+    fig.savefig(svg, metadata={"Date": None, "Creator": None})
+    plt.close(fig)
+    return [png, svg]
+
+
+def startup_figure(res: SimulationResult, title: str | None = None) -> Figure:
+    """Waveforms in the style of the paper's Fig. 4 (flexible) / Fig. 5 (lamellar).
+
+    Top: Mk, Mr, Mt, Mpr (and Mc) in N m; middle: n1, n2 in rpm with the
+    twist dphi; bottom: vehicle acceleration, jerk and clutch pressure.
+    """
+    y, t = res.y, res.t
+    with plt.style.context(STYLE):
+        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 8))
+        ax = axes[0]
+        for k, lab in (("Mk", "$M_k$ engine"), ("Mr", "$M_r$ resistance"), ("Mt", "$M_t = M_r + M_{pr}$"),
+                       ("Mpr", "$M_{pr}$ passive"), ("Mc", "$M_c$ clutch / coupling")):
+            ax.plot(t, y[k], label=lab)
+        ax.set_ylabel("torque [N m]")
+        ax.legend(ncol=3, loc="upper right")
+        ax = axes[1]
+        ax.plot(t, y["n1"] / RPM, label="$n_1$ clutch input")
+        ax.plot(t, y["n2"] / RPM, label="$n_2$ clutch output", linestyle="--")
+        ax.set_ylabel("speed [rpm]")
+        ax2 = ax.twinx()
+        ax2.plot(t, y["dphi"], color="tab:red", linewidth=0.9, label=r"$\Delta\varphi = \varphi_1 - \varphi_2$")
+        ax2.set_ylabel(r"$\Delta\varphi$ [rad]", color="tab:red")
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, loc="lower right")
+        ax = axes[2]
+        ax.plot(t, y["a"], label="acceleration [m/s$^2$]")
+        ax.plot(t, y["jerk"], label="jerk [m/s$^3$]", linewidth=0.9)
+        ax.set_ylabel("a, jerk")
+        ax.set_xlabel("time [s]")
+        if res.drive.variant != "flexible":
+            ax3 = ax.twinx()
+            ax3.plot(t, y["p"] / BAR, color="tab:gray", linestyle=":", label="p [bar]")
+            ax3.set_ylabel("pressure [bar]")
+        ax.legend(loc="upper right")
+        for e in res.events:
+            if e.element == "clutch":
+                for a in axes:
+                    a.axvline(e.t, color="k", linewidth=0.6, linestyle=":")
+        fig.suptitle(title or f"{res.drive.scenario.name}: {res.drive.variant} clutch, gear {res.drive.gear}")
+        fig.tight_layout()
+    return fig

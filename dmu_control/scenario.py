@@ -1,0 +1,426 @@
+"""Scenario files: TOML -> frozen, validated SI parameter objects.
+
+Every value may be a plain SI number or a quantity string ("800 rpm",
+"15 bar", "42 t"); strings are parsed once by the pint registry in
+:mod:`dmu_control.units`.  Unknown keys are rejected with the closest valid
+name, so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import ScenarioError
+from .units import UnitParseError, to_si
+
+
+def _f(kind: str, doc: str, *, default: Any = dataclasses.MISSING, check: str = "",
+       choices: tuple[str, ...] = ()) -> Any:
+    """A scenario field: ``kind`` is a units kind, ``"int"``, ``"str"``,
+    ``"bool"`` or ``"list:<kind>"``; ``check`` one of ``gt0``, ``ge0``,
+    ``ge1``, ``frac``."""
+    meta = {"kind": kind, "doc": doc, "check": check, "choices": choices}
+    if default is dataclasses.MISSING:
+        return field(metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Meta:
+    name: str = _f("str", "short scenario name", default="")
+    description: str = _f("str", "what the scenario represents", default="")
+    clutch_case: str = _f("str", "what the lamellar clutch represents (friction-launch, lock-up, ...)",
+                          default="friction-launch")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Engine:
+    inertia: float = _f("inertia", "I1: engine, flywheel and clutch input side, kg m^2", check="gt0")
+    damping: float = _f("rot_damping", "b1: viscous passive resistance of the engine side", default=0.0, check="ge0")
+    idle_speed: float = _f("angular_speed", "idle speed", check="gt0")
+    rated_speed: float = _f("angular_speed", "rated speed", check="gt0")
+    stall_speed: float = _f("angular_speed", "speed below which the engine stalls", default=0.0, check="ge0")
+    initial_speed: float = _f("angular_speed", "engine speed at t = 0 (paper eq. 11: 0)", default=0.0, check="ge0")
+    full_load_speed: tuple[float, ...] = _f("list:angular_speed", "full-load curve: speeds")
+    full_load_torque: tuple[float, ...] = _f("list:torque", "full-load curve: maximum torque")
+    governor: str = _f("str", "governor type", default="droop", choices=("droop", "pi", "none"))
+    speed_setpoint: float = _f("angular_speed", "governor speed set point during start-up", default=0.0, check="ge0")
+    governor_gain: float = _f("rot_damping", "proportional gain dMk/d(speed error)", default=0.0, check="ge0")
+    governor_integral_gain: float = _f("stiffness", "integral gain (PI governor)", default=0.0, check="ge0")
+    cylinders: int = _f("int", "number of cylinders (four-stroke), for the Campbell diagram", default=6, check="gt0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Coupling:
+    stiffness: float = _f("stiffness", "k: torsional stiffness of the flexible clutch/coupling", check="gt0")
+    damping: float = _f("rot_damping", "c: viscous damping of the coupling's relative motion (0 = paper)",
+                        default=0.0, check="ge0")
+    drum_inertia: float = _f("inertia", "clutch drum between coupling and friction clutch (lamellar case); "
+                             "0 = no coupling in the lamellar drive", default=0.0, check="ge0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Clutch:
+    piston_area: float = _f("area", "S: clutch piston area", check="gt0")
+    friction_coefficient: float = _f("dimensionless", "f: friction coefficient (kinetic, at zero slip)", check="gt0")
+    surfaces: int = _f("int", "n: number of friction surfaces", check="gt0")
+    mean_radius: float = _f("length", "R_c: mean (effective) friction radius", check="gt0")
+    max_pressure: float = _f("pressure", "p_max: maximum oil pressure", check="gt0")
+    kiss_pressure: float = _f("pressure", "kiss-point pressure (return spring), no torque below it",
+                              default=0.0, check="ge0")
+    static_factor: float = _f("dimensionless", "mu_s / mu_k(0) (Modelica 'peak')", default=1.0, check="ge1")
+    mu_slip_speed: tuple[float, ...] = _f("list:angular_speed", "mu table: slip speeds", default=())
+    mu_factor: tuple[float, ...] = _f("list:dimensionless", "mu table: mu / f at those slip speeds", default=())
+    max_pressure_rate: float = _f("pressure_rate", "|dp/dt| limit of the valve", default=0.0, check="ge0")
+    thermal_mass: float = _f("heat_capacity", "lumped heat capacity of plates and oil", default=0.0, check="ge0")
+    max_temperature_rise: float = _f("temperature_diff", "allowed temperature rise per start", default=0.0,
+                                     check="ge0")
+    max_slip_energy: float = _f("energy", "allowed slip energy per start (0 = none)", default=0.0, check="ge0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Hydraulics:
+    time_constant: float = _f("time", "first-order lag of actual vs commanded pressure (0 = none)",
+                              default=0.0, check="ge0")
+    dead_time: float = _f("time", "pure delay of the pressure command", default=0.0, check="ge0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Pressure:
+    t: tuple[float, ...] = _f("list:time", "commanded pressure schedule: times")
+    p: tuple[float, ...] = _f("list:pressure", "commanded pressure schedule: pressures")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Gearbox:
+    ratios: tuple[float, ...] = _f("list:dimensionless", "i_g per gear (1 = first)")
+    final_drive: float = _f("dimensionless", "i_dg: distribution / axle gearbox ratio", check="gt0")
+    gear: int = _f("int", "gear used for the start-up (1-based)", default=1, check="gt0")
+    input_inertia: float = _f("inertia", "I2: clutch output side and gearbox input", check="gt0")
+    damping: float = _f("rot_damping", "b2: viscous passive resistance on the clutch output side",
+                        default=0.0, check="ge0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Vehicle:
+    mass: float = _f("mass", "m_t: total vehicle mass", check="gt0")
+    wheel_radius: float = _f("length", "R: wheel radius (the paper says diameter: a misprint)", check="gt0")
+    wheelset_inertia: float = _f("inertia", "I3: driven wheelsets and gearbox output", default=0.0, check="ge0")
+    davis_a: float = _f("force", "running resistance A (rolling, acts as static friction at rest)",
+                        default=0.0, check="ge0")
+    davis_b: float = _f("lin_damping", "running resistance B (per m/s)", default=0.0, check="ge0")
+    davis_c: float = _f("quad_drag", "running resistance C (per (m/s)^2)", default=0.0, check="ge0")
+    grade: float = _f("dimensionless", "track grade, rise / run (0.01 = 10 per mille uphill)", default=0.0)
+    adhesion_mass: float = _f("mass", "mass on driven axles (0 = no adhesion check)", default=0.0, check="ge0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Simulation:
+    t_end: float = _f("time", "simulated time", default=5.0, check="gt0")
+    output_step: float = _f("time", "output sample step", default=1.0e-3, check="gt0")
+    rtol: float = _f("dimensionless", "integrator relative tolerance", default=1.0e-10, check="gt0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Comfort:
+    jerk_limit: float = _f("jerk", "comfort limit on |jerk| (assumption, no standard gives one)", default=1.0,
+                           check="gt0")
+    accel_limit: float = _f("acceleration", "comfort limit on |acceleration| (Krasna 2021, standing passengers)",
+                            default=1.0, check="gt0")
+
+
+SECTIONS: dict[str, tuple[type, bool]] = {
+    "meta": (Meta, False),
+    "engine": (Engine, True),
+    "coupling": (Coupling, False),
+    "clutch": (Clutch, False),
+    "hydraulics": (Hydraulics, False),
+    "pressure": (Pressure, False),
+    "gearbox": (Gearbox, True),
+    "vehicle": (Vehicle, True),
+    "simulation": (Simulation, False),
+    "comfort": (Comfort, False),
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """A validated scenario; every number in SI units."""
+
+    source: str
+    meta: Meta
+    engine: Engine
+    gearbox: Gearbox
+    vehicle: Vehicle
+    coupling: Coupling | None = None
+    clutch: Clutch | None = None
+    hydraulics: Hydraulics = field(default_factory=Hydraulics)
+    pressure: Pressure | None = None
+    simulation: Simulation = field(default_factory=Simulation)
+    comfort: Comfort = field(default_factory=Comfort)
+
+    @property
+    def name(self) -> str:
+        return self.meta.name or Path(self.source).stem
+
+    def i_t(self, gear: int | None = None) -> float:
+        """Total ratio ``i_t = i_g * i_dg`` of a gear (default: the start-up gear)."""
+        g = self.gearbox.gear if gear is None else gear
+        return self.gearbox.ratios[g - 1] * self.gearbox.final_drive
+
+    def with_gear(self, gear: int) -> Scenario:
+        """A copy using another start-up gear (1-based)."""
+        check_gear(self, gear)
+        return dataclasses.replace(self, gearbox=dataclasses.replace(self.gearbox, gear=gear))
+
+    def paper(self) -> dict[str, Any]:
+        """The parameter set under the paper's symbols (SI units)."""
+        c = self.coupling
+        cl = self.clutch
+        return {
+            "I1": self.engine.inertia,
+            "I2": self.gearbox.input_inertia,
+            "I3": self.vehicle.wheelset_inertia,
+            "m_t": self.vehicle.mass,
+            "R": self.vehicle.wheel_radius,
+            "i_g": list(self.gearbox.ratios),
+            "i_dg": self.gearbox.final_drive,
+            "k": c.stiffness if c else None,
+            "c": c.damping if c else None,
+            "b1": self.engine.damping,
+            "b2": self.gearbox.damping,
+            "S": cl.piston_area if cl else None,
+            "f": cl.friction_coefficient if cl else None,
+            "n": cl.surfaces if cl else None,
+            "R_c": cl.mean_radius if cl else None,
+            "p_max": cl.max_pressure if cl else None,
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """Resolved SI parameter set (JSON-ready), with a ``"paper"`` object."""
+        out: dict[str, Any] = {"source": self.source}
+        for sec in SECTIONS:
+            obj = getattr(self, sec)
+            out[sec] = None if obj is None else {k: (list(v) if isinstance(v, tuple) else v)
+                                                  for k, v in dataclasses.asdict(obj).items()}
+        out["paper"] = self.paper()
+        out["units"] = units_of_fields()
+        return out
+
+    def hash(self) -> str:
+        """SHA-256 of the resolved parameter set (independent of formatting)."""
+        d = self.to_dict()
+        d.pop("source")
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+
+
+def units_of_fields() -> dict[str, str]:
+    """SI unit of every ``section.key`` (for reports and ``validate --json``)."""
+    from .units import SI_UNITS
+
+    out = {}
+    for sec, (cls, _) in SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            kind = f.metadata["kind"].removeprefix("list:")
+            out[f"{sec}.{f.name}"] = SI_UNITS.get(kind, "") or ("1" if kind in SI_UNITS else kind)
+    return out
+
+
+def check_gear(sc: Scenario, gear: int) -> None:
+    """Raise :class:`ScenarioError` when ``gear`` is not a gear of the scenario."""
+    n = len(sc.gearbox.ratios)
+    if not isinstance(gear, int) or not 1 <= gear <= n:
+        raise ScenarioError(sc.source, "gearbox.gear", f"gear {gear} out of range 1..{n}")
+
+
+def _suggest(key: str, valid: list[str]) -> str:
+    close = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
+    return f" (did you mean {close[0]!r}?)" if close else f" (valid: {', '.join(valid)})"
+
+
+def _convert(src: str, key: str, raw: Any, f: dataclasses.Field) -> Any:
+    kind: str = f.metadata["kind"]
+    check: str = f.metadata["check"]
+    choices: tuple[str, ...] = f.metadata["choices"]
+
+    def one(v: Any, k: str, kd: str) -> Any:
+        if kd == "str":
+            if not isinstance(v, str):
+                raise ScenarioError(src, k, f"expected a string, got {type(v).__name__}")
+            if choices and v not in choices:
+                raise ScenarioError(src, k, f"{v!r} is not one of {', '.join(choices)}")
+            return v
+        if kd == "int":
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ScenarioError(src, k, f"expected an integer, got {v!r}")
+            out: Any = v
+        else:
+            try:
+                out = to_si(v, kd)
+            except UnitParseError as exc:
+                raise ScenarioError(src, k, str(exc)) from None
+        if check == "gt0" and not out > 0:
+            raise ScenarioError(src, k, f"must be positive, got {v!r}")
+        if check == "ge0" and not out >= 0:
+            raise ScenarioError(src, k, f"must not be negative, got {v!r}")
+        if check == "ge1" and not out >= 1:
+            raise ScenarioError(src, k, f"must be at least 1, got {v!r}")
+        return out
+
+    if kind.startswith("list:"):
+        if not isinstance(raw, list):
+            raise ScenarioError(src, key, f"expected a list, got {type(raw).__name__}")
+        return tuple(one(v, f"{key}[{i}]", kind[5:]) for i, v in enumerate(raw))
+    return one(raw, key, kind)
+
+
+def _section(src: str, name: str, cls: type, raw: Any) -> Any:
+    if not isinstance(raw, dict):
+        raise ScenarioError(src, name, f"expected a table [{name}], got {type(raw).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for k in raw:
+        if k not in fields:
+            raise ScenarioError(src, f"{name}.{k}", "unknown key" + _suggest(k, list(fields)))
+    kw = {}
+    for fname, f in fields.items():
+        key = f"{name}.{fname}"
+        if fname in raw:
+            kw[fname] = _convert(src, key, raw[fname], f)
+        elif f.default is dataclasses.MISSING:
+            raise ScenarioError(src, key, "missing required key")
+    return cls(**kw)
+
+
+def _increasing(src: str, key: str, xs: tuple[float, ...], strict: bool = True) -> None:
+    for i in range(1, len(xs)):
+        if (xs[i] <= xs[i - 1]) if strict else (xs[i] < xs[i - 1]):
+            raise ScenarioError(src, f"{key}[{i}]", "values must be strictly increasing")
+
+
+def from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario:
+    """Build a :class:`Scenario` from a parsed TOML mapping.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the source, the key and the reason.
+    """
+    src = str(source)
+    if not isinstance(data, dict):
+        raise ScenarioError(src, None, "a scenario must be a table of sections")
+    for k in data:
+        if k not in SECTIONS:
+            raise ScenarioError(src, k, "unknown section" + _suggest(k, list(SECTIONS)))
+    kw: dict[str, Any] = {}
+    for name, (cls, required) in SECTIONS.items():
+        if name in data:
+            kw[name] = _section(src, name, cls, data[name])
+        elif required:
+            raise ScenarioError(src, name, f"missing required section [{name}]")
+    sc = Scenario(source=src, **kw)
+    _cross_checks(sc)
+    return sc
+
+
+def _cross_checks(sc: Scenario) -> None:
+    src = sc.source
+    e, g = sc.engine, sc.gearbox
+    if len(e.full_load_speed) != len(e.full_load_torque) or not e.full_load_speed:
+        raise ScenarioError(src, "engine.full_load_torque", "needs as many values as engine.full_load_speed")
+    _increasing(src, "engine.full_load_speed", e.full_load_speed)
+    if any(m < 0 for m in e.full_load_torque):
+        raise ScenarioError(src, "engine.full_load_torque", "torques must not be negative")
+    if e.rated_speed <= e.idle_speed:
+        raise ScenarioError(src, "engine.rated_speed", "must be above engine.idle_speed")
+    if e.governor != "none" and e.governor_gain <= 0:
+        raise ScenarioError(src, "engine.governor_gain", f"a {e.governor} governor needs a positive gain")
+    if not g.ratios:
+        raise ScenarioError(src, "gearbox.ratios", "needs at least one gear")
+    for i, r in enumerate(g.ratios):
+        if not r > 0:
+            raise ScenarioError(src, f"gearbox.ratios[{i}]", f"must be positive, got {r}")
+    check_gear(sc, g.gear)
+    cl = sc.clutch
+    if cl is not None:
+        if len(cl.mu_slip_speed) != len(cl.mu_factor):
+            raise ScenarioError(src, "clutch.mu_factor", "needs as many values as clutch.mu_slip_speed")
+        if cl.mu_slip_speed:
+            _increasing(src, "clutch.mu_slip_speed", cl.mu_slip_speed)
+            if cl.mu_slip_speed[0] != 0.0:
+                raise ScenarioError(src, "clutch.mu_slip_speed[0]", "the mu table must start at zero slip")
+            if any(not m > 0 for m in cl.mu_factor):
+                raise ScenarioError(src, "clutch.mu_factor", "mu factors must be positive")
+        if cl.kiss_pressure >= cl.max_pressure:
+            raise ScenarioError(src, "clutch.kiss_pressure", "must be below clutch.max_pressure")
+    p = sc.pressure
+    if p is not None:
+        if len(p.t) != len(p.p) or not p.t:
+            raise ScenarioError(src, "pressure.p", "needs as many values as pressure.t (at least one)")
+        _increasing(src, "pressure.t", p.t)
+        if any(v < 0 for v in p.p):
+            raise ScenarioError(src, "pressure.p", "pressures must not be negative")
+        if cl is not None and max(p.p) > cl.max_pressure * (1 + 1e-12):
+            raise ScenarioError(src, "pressure.p", "exceeds clutch.max_pressure")
+    if not math.isfinite(sc.vehicle.grade) or abs(sc.vehicle.grade) > 0.2:
+        raise ScenarioError(src, "vehicle.grade", "must be a rise/run fraction within +-0.2")
+    if sc.simulation.output_step > sc.simulation.t_end:
+        raise ScenarioError(src, "simulation.output_step", "must not exceed simulation.t_end")
+    if not 1e-14 <= sc.simulation.rtol <= 1e-3:
+        raise ScenarioError(src, "simulation.rtol", "must lie in 1e-14 .. 1e-3")
+
+
+def load(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the file, the key and the reason.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(str(p), None, "file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(str(p), None, f"cannot read ({type(exc).__name__})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(str(p), None, f"invalid TOML: {exc}") from None
+    return from_dict(data, str(p))
+
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+DEFAULT_SCENARIO = "railcar_laden"
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    """Accept a path, or the name of a shipped scenario (``railcar_laden``)."""
+    p = Path(name_or_path)
+    if p.exists() or p.suffix == ".toml":
+        return p
+    from importlib import resources
+
+    shipped = resources.files("dmu_control") / "scenarios" / f"{name_or_path}.toml"
+    if shipped.is_file():
+        return Path(str(shipped))
+    cand = SCENARIO_DIR / f"{name_or_path}.toml"
+    return cand if cand.exists() else p

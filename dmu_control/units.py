@@ -1,0 +1,110 @@
+"""One pint registry; quantity strings are turned into SI floats at load time.
+
+No pint ``Quantity`` leaves this module: everything downstream (CasADi,
+python-control) sees plain floats in SI units.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import pint
+
+_UREG = pint.UnitRegistry(autoconvert_offset_to_baseunit=True)
+_UREG.define("rpm_ = revolution / minute")  # alias; pint already knows rpm
+
+#: The physical dimension of each kind of quantity used in scenarios, given as
+#: the SI unit string the value is converted to.
+SI_UNITS: dict[str, str] = {
+    "dimensionless": "",
+    "time": "s",
+    "length": "m",
+    "area": "m**2",
+    "mass": "kg",
+    "inertia": "kg*m**2",
+    "angle": "rad",
+    "angular_speed": "rad/s",
+    "torque": "N*m",
+    "stiffness": "N*m/rad",
+    "rot_damping": "N*m*s/rad",
+    "pressure": "Pa",
+    "pressure_rate": "Pa/s",
+    "force": "N",
+    "lin_damping": "N*s/m",
+    "quad_drag": "N*s**2/m**2",
+    "speed": "m/s",
+    "acceleration": "m/s**2",
+    "jerk": "m/s**3",
+    "energy": "J",
+    "power": "W",
+    "heat_capacity": "J/K",
+    "temperature_diff": "K",
+}
+
+
+class UnitParseError(ValueError):
+    """A quantity string that is not a number with a unit of the right dimension."""
+
+
+@lru_cache(maxsize=None)
+def _unit(si: str) -> pint.Unit:
+    return _UREG.Unit(si) if si else _UREG.dimensionless
+
+
+def to_si(value: object, kind: str) -> float:
+    """Convert a scenario value (number or quantity string) to an SI float.
+
+    Parameters
+    ----------
+    value : float, int or str
+        A plain number (taken as already in SI units) or a string such as
+        ``"800 rpm"``, ``"15 bar"``, ``"42 t"``.
+    kind : str
+        A key of :data:`SI_UNITS` naming the expected dimension.
+
+    Returns
+    -------
+    float
+        The value in SI units.
+
+    Raises
+    ------
+    UnitParseError
+        If the value is not numeric, not finite, has an unknown unit or the
+        wrong dimension.
+    """
+    si = SI_UNITS[kind]
+    if isinstance(value, bool):
+        raise UnitParseError(f"expected a number or a quantity string, got {value!r}")
+    if isinstance(value, (int, float)):
+        out = float(value)
+    elif isinstance(value, str):
+        text = value.strip()
+        if not text:
+            raise UnitParseError("empty quantity string")
+        try:
+            q = _UREG.Quantity(text)
+        except Exception as exc:  # pint raises several unrelated types
+            raise UnitParseError(f"cannot parse quantity {value!r} ({type(exc).__name__})") from None
+        if not isinstance(q, pint.Quantity):  # a bare number inside a string
+            out = float(q)
+        else:
+            try:
+                out = float(q.to(_unit(si)).magnitude)
+            except pint.DimensionalityError:
+                want = si or "dimensionless"
+                raise UnitParseError(
+                    f"{value!r} has the wrong dimension: expected something convertible to {want}"
+                ) from None
+            except Exception as exc:
+                raise UnitParseError(f"cannot convert {value!r} ({type(exc).__name__})") from None
+    else:
+        raise UnitParseError(f"expected a number or a quantity string, got {type(value).__name__}")
+    if not math.isfinite(out):
+        raise UnitParseError(f"value {value!r} is not finite")
+    return out
+
+
+RPM = 2.0 * math.pi / 60.0  #: rad/s per rpm
+BAR = 1.0e5  #: Pa per bar
