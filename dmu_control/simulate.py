@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
@@ -89,6 +89,36 @@ class SimulationResult:
         return None
 
 
+class _Fast:
+    """Zero-copy evaluation of a CasADi Function through its buffer API.
+
+    ``np.array(DM)`` converts element by element; for thousands of samples
+    that costs more than the integration itself.
+    """
+
+    def __init__(self, F: ca.Function, n_in: Sequence[int], n_out: Sequence[int]) -> None:
+        self.F = F
+        self.buf, self.trig = F.buffer()
+        self.ins = []
+        for i in n_in:
+            a = np.zeros(F.nnz_in(i))
+            self.buf.set_arg(i, memoryview(a))
+            self.ins.append(a)
+        self.outs = []
+        for i in n_out:
+            if not F.sparsity_out(i).is_dense():
+                raise ValueError("fast evaluation needs dense outputs")
+            a = np.zeros(F.nnz_out(i))
+            self.buf.set_res(i, memoryview(a))
+            self.outs.append((a, (F.size1_out(i), F.size2_out(i))))
+
+    def __call__(self, *args: Any) -> list[np.ndarray]:
+        for a, v in zip(self.ins, args):
+            a[:] = np.ravel(np.asarray(v, dtype=float), order="F")
+        self.trig()
+        return [a.reshape(shape, order="F").copy() for a, shape in self.outs]
+
+
 class _Mode:
     """Compiled functions of one mode set (rhs, outputs, events, integrators)."""
 
@@ -97,26 +127,44 @@ class _Mode:
         nd = sim.nd
         t = ca.SX.sym("t")
         x = ca.SX.sym("x", nd)
-        ev = chain.evaluate(CASADI, t, x, drive.inputs(CASADI, t), modes)
+        uh = ca.SX.sym("uh", len(sim.held))
+        u = drive.inputs(CASADI, t)
+        u.update({name: uh[i] for i, name in enumerate(sim.held)})
+        ev = chain.evaluate(CASADI, t, x, u, modes)
         xdot = ca.vertcat(*ev["xdot"][:nd])
         qdot = ca.vertcat(*ev["xdot"][nd:])
         outs = drive.outputs(CASADI, ev)
         a = outs["a"]
         jerk = ca.jtimes(a, x, xdot) + ca.jacobian(a, t)
-        self.out = ca.Function("out", [t, x], [ca.vertcat(*[outs[k] for k in OUTPUT_KEYS], jerk)])
+        self.out = ca.Function("out", [t, x, uh], [ca.densify(ca.vertcat(*[outs[k] for k in OUTPUT_KEYS], jerk))])
         g = []
         for c, m in zip(chain.clutches, modes):
             if m == STUCK:
                 g += [ev["cap"][c.name] - ev["lam"][c.name], ev["cap"][c.name] + ev["lam"][c.name]]
             else:
                 g += [m * ev["slip"][c.name], 1.0 + 0.0 * t]
-        self.g = ca.Function("g", [t, x], [ca.vertcat(*g)] if g else [ca.DM.zeros(0, 1)])
-        self.rhs = ca.Function("rhs", [t, x], [xdot, qdot])
+        self.g = ca.Function("g", [t, x, uh], [ca.densify(ca.vertcat(*g))] if g else [ca.DM.zeros(0, 1)])
+        self.rhs = ca.Function("rhs", [t, x, uh], [xdot, qdot])
         self.modes = modes
         self.sim = sim
         self._chunk: Any = None
         self._step: Any = None
-        self._t, self._x, self._xdot, self._qdot = t, x, xdot, qdot
+        self._mapped: dict[int, _Fast] = {}
+        self._t, self._x, self._uh, self._xdot, self._qdot = t, x, uh, xdot, qdot
+
+    def _map(self, F: ca.Function, key: str, n: int) -> _Fast:
+        k = hash((key, n))
+        if k not in self._mapped:
+            self._mapped[k] = _Fast(F.map(n) if n > 1 else F, [0, 1, 2], [0])
+        return self._mapped[k]
+
+    def outputs(self, T: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Output matrix (rows :data:`OUTPUT_KEYS` + jerk) at the samples."""
+        return self._map(self.out, "out", len(T))(T[None, :], X, U)[0]
+
+    def events(self, T: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Event functions (rows) at the samples; a mode ends when one turns negative."""
+        return self._map(self.g, "g", len(T))(T[None, :], X, U)[0]
 
     # Integrators are built lazily: a mode that is only visited at an event
     # instant never pays for them.
@@ -137,32 +185,33 @@ class _CvodesBackend:
     name = "cvodes"
 
     def __init__(self, rtol: float, atol: float) -> None:
-        self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000,
-                     "linear_multistep_method": "adams", "nonlinear_solver_iteration": "functional"}
+        # BDF with Newton measured faster than Adams here: the tables' kinks
+        # (engine curve, mu table, governor limits) cost Adams more rejected steps.
+        self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000, "quad_err_con": True}
 
     def make_chunk(self, m: _Mode) -> Any:
         sim = m.sim
         tau, p0 = ca.SX.sym("tau"), ca.SX.sym("t0")
         sub = lambda e: ca.substitute(e, m._t, p0 + tau)  # noqa: E731
-        dae = {"x": m._x, "p": p0, "t": tau, "ode": sub(m._xdot), "quad": sub(m._qdot)}
+        dae = {"x": m._x, "p": ca.vertcat(p0, m._uh), "t": tau, "ode": sub(m._xdot), "quad": sub(m._qdot)}
         grid = np.arange(1, sim.K + 1) * sim.h
-        F = ca.integrator("chunk", "cvodes", dae, 0.0, grid, self.opts)
+        F = _Fast(ca.integrator("chunk", "cvodes", dae, 0.0, grid, self.opts), [0, 2], [0, 2])
 
-        def run(t0: float, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            r = F(x0=x0, p=t0)
-            return t0 + grid, np.array(r["xf"]), np.array(r["qf"])
+        def run(t0: float, x0: np.ndarray, uh: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            xf, qf = F(x0, np.r_[t0, uh])
+            return t0 + grid, xf, qf
 
         return run
 
     def make_step(self, m: _Mode) -> Any:
         s, p0, H = ca.SX.sym("s"), ca.SX.sym("t0"), ca.SX.sym("H")
         sub = lambda e: H * ca.substitute(e, m._t, p0 + H * s)  # noqa: E731
-        dae = {"x": m._x, "p": ca.vertcat(p0, H), "t": s, "ode": sub(m._xdot), "quad": sub(m._qdot)}
-        F = ca.integrator("step", "cvodes", dae, 0.0, 1.0, self.opts)
+        dae = {"x": m._x, "p": ca.vertcat(p0, H, m._uh), "t": s, "ode": sub(m._xdot), "quad": sub(m._qdot)}
+        F = _Fast(ca.integrator("step", "cvodes", dae, 0.0, 1.0, self.opts), [0, 2], [0, 2])
 
-        def run(t0: float, x0: np.ndarray, H: float) -> tuple[np.ndarray, np.ndarray]:
-            r = F(x0=x0, p=[t0, H])
-            return np.array(r["xf"]).ravel(), np.array(r["qf"]).ravel()
+        def run(t0: float, x0: np.ndarray, H: float, uh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            xf, qf = F(x0, np.r_[t0, H, uh])
+            return xf.ravel(), qf.ravel()
 
         return run
 
@@ -177,15 +226,17 @@ class _RK4Backend:
 
     def _rk4(self, m: _Mode, n_sub: int, H: Any) -> ca.Function:
         t0, x0, q0 = ca.SX.sym("t0"), ca.SX.sym("x", m._x.shape[0]), ca.SX.sym("q", m._qdot.shape[0])
+        uh = m._uh
         dt = H / n_sub
         f = m.rhs
-        k1, l1 = f(t0, x0)
-        k2, l2 = f(t0 + dt / 2, x0 + dt / 2 * k1)
-        k3, l3 = f(t0 + dt / 2, x0 + dt / 2 * k2)
-        k4, l4 = f(t0 + dt, x0 + dt * k3)
+        k1, l1 = f(t0, x0, uh)
+        k2, l2 = f(t0 + dt / 2, x0 + dt / 2 * k1, uh)
+        k3, l3 = f(t0 + dt / 2, x0 + dt / 2 * k2, uh)
+        k4, l4 = f(t0 + dt, x0 + dt * k3, uh)
         x1 = x0 + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         q1 = q0 + dt / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
-        return ca.Function("rk4", [t0, x0, q0], [t0 + dt, x1, q1])
+        args = [t0, x0, q0, uh] if not isinstance(H, ca.SX) or H.is_constant() else [t0, x0, q0, uh, H]
+        return ca.Function("rk4", args, [t0 + dt, x1, q1])
 
     def make_chunk(self, m: _Mode) -> Any:
         sim = m.sim
@@ -193,15 +244,15 @@ class _RK4Backend:
         one = self._rk4(m, n_sub, sim.h)
         # n_sub RK4 steps = one output step; K output steps = one chunk.
         t0, x0, q0 = ca.MX.sym("t0"), ca.MX.sym("x", sim.nd), ca.MX.sym("q", sim.nq)
-        tt, xx, qq = t0, x0, q0
+        uh = ca.MX.sym("uh", len(sim.held))
         inner = one.mapaccum("inner", n_sub, [0, 1, 2], [0, 1, 2])
-        ti, xi, qi = inner(tt, xx, qq)
-        out_step = ca.Function("out_step", [t0, x0, q0], [ti[-1], xi[:, -1], qi[:, -1]])
+        ti, xi, qi = inner(t0, x0, q0, uh)
+        out_step = ca.Function("out_step", [t0, x0, q0, uh], [ti[-1], xi[:, -1], qi[:, -1]])
         outer = out_step.mapaccum("outer", sim.K, [0, 1, 2], [0, 1, 2])
 
-        def run(t: float, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            T, X, Q = outer(t, x, np.zeros(sim.nq))
-            return t + np.arange(1, sim.K + 1) * sim.h, np.array(X), np.array(Q)
+        def run(t: float, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            T, X, Q = outer(t, x, np.zeros(sim.nq), u)
+            return t + np.arange(1, sim.K + 1) * sim.h, X.full(), Q.full()
 
         return run
 
@@ -213,14 +264,28 @@ class _RK4Backend:
         one = self._rk4(m, n_sub, H)
         F = one.mapaccum("sub", n_sub, [0, 1, 2], [0, 1, 2])
         q0 = ca.SX.zeros(sim.nq)
-        T, X, Q = F(t0, x0, q0)
-        G = ca.Function("stepH", [t0, x0, H], [X[:, -1], Q[:, -1]])
+        T, X, Q = F(t0, x0, q0, m._uh, H)
+        G = ca.Function("stepH", [t0, x0, H, m._uh], [X[:, -1], Q[:, -1]])
 
-        def run(t: float, x: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-            xf, qf = G(t, x, h)
-            return np.array(xf).ravel(), np.array(qf).ravel()
+        def run(t: float, x: np.ndarray, h: float, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            xf, qf = G(t, x, h, u)
+            return xf.full().ravel(), qf.full().ravel()
 
         return run
+
+
+class Controller(Protocol):
+    """A sampled controller for :meth:`Simulator.run`.
+
+    Every ``sample_time`` seconds it receives the time and the measured outputs
+    (a dict of :data:`OUTPUT_KEYS` values at that instant, SI) and returns new
+    values for the simulator's held inputs (zero-order hold until the next
+    sample).
+    """
+
+    sample_time: float
+
+    def __call__(self, t: float, y: dict[str, float]) -> dict[str, float]: ...
 
 
 class Simulator:
@@ -239,13 +304,23 @@ class Simulator:
         RK4 step, s.
     chunk : float
         Length of one integrator call, s.
+    held_inputs : sequence of str
+        Inputs (e.g. ``"p_cmd"``) that are *not* taken from the drive's
+        schedule but held between samples and set by a :class:`Controller`
+        (closed loop) or by ``run(..., u_held=...)``.  They are parameters of
+        the compiled integrators, so changing them costs no recompilation.
     """
 
     def __init__(self, drive: Drive, *, rtol: float | None = None, output_step: float | None = None,
-                 method: str = "cvodes", dt: float = 1e-5, chunk: float = 0.25) -> None:
+                 method: str = "cvodes", dt: float = 1e-5, chunk: float = 0.25,
+                 held_inputs: Sequence[str] = ()) -> None:
         sc = drive.scenario
         self.drive = drive
         self.chain = drive.chain
+        self.held = tuple(held_inputs)
+        for name in self.held:
+            if name not in self.chain.inputs:
+                raise ValueError(f"unknown input {name!r} (inputs: {', '.join(self.chain.inputs)})")
         self.nd = 2 * self.chain.n_clusters + len(self.chain.aux)
         self.nq = len(self.chain.energy_keys)
         self.h = float(output_step or sc.simulation.output_step)
@@ -258,6 +333,7 @@ class Simulator:
         else:
             raise ValueError(f"unknown method {method!r}")
         self._modes: dict[tuple[int, ...], _Mode] = {}
+        self._uh = np.array([self.chain.inputs[n] for n in self.held], dtype=float)
 
     # -- modes -----------------------------------------------------------------
 
@@ -269,10 +345,16 @@ class Simulator:
 
     def _eval_num(self, t: float, x: np.ndarray, modes: Sequence[int]) -> dict[str, Any]:
         d = self.drive
-        return d.chain.evaluate(NUMPY, t, list(x), d.inputs(NUMPY, t), modes)
+        u = d.inputs(NUMPY, t)
+        u.update({n: float(v) for n, v in zip(self.held, self._uh)})
+        return d.chain.evaluate(NUMPY, t, list(x), u, modes)
 
     def _project(self, x: np.ndarray, modes: Sequence[int]) -> np.ndarray:
-        """Mass-weighted projection of the speeds onto the stuck constraints."""
+        """Mass-weighted projection of the speeds onto the stuck constraints.
+
+        This is the momentum-conserving (plastic) projection; at a located
+        lock-up it removes a residual slip of integrator-tolerance size only.
+        """
         ch = self.chain
         stuck = [c.name for c, m in zip(ch.clutches, modes) if m == STUCK]
         if not stuck:
@@ -306,6 +388,7 @@ class Simulator:
         raise ModelError("no consistent clutch mode set found")
 
     def initial_modes(self, t: float, x: np.ndarray) -> list[int]:
+        """Modes at ``(t, x)``: sliding by the sign of the slip, else stuck if the capacity holds."""
         ev = self._eval_num(t, x, [FORWARD] * len(self.chain.clutches))
         modes = []
         for c in self.chain.clutches:
@@ -313,9 +396,15 @@ class Simulator:
             modes.append(STUCK if abs(s) <= 1e-12 * (1 + abs(s)) else (FORWARD if s > 0 else BACKWARD))
         return self.consistent_modes(t, x, modes)
 
+    def measure(self, t: float, x: np.ndarray, modes: Sequence[int]) -> dict[str, float]:
+        """Output quantities at one instant (what a controller's sensors see)."""
+        Y = self.mode(modes).outputs(np.array([t]), x[:, None], self._uh[:, None])
+        return {k: float(Y[i, 0]) for i, k in enumerate([*OUTPUT_KEYS, "jerk"])}
+
     # -- the event loop ------------------------------------------------------------
 
-    def run(self, t_end: float | None = None, x0: np.ndarray | None = None) -> SimulationResult:
+    def run(self, t_end: float | None = None, x0: np.ndarray | None = None, *,
+            controller: Controller | None = None, u_held: dict[str, float] | None = None) -> SimulationResult:
         """Simulate from the chain's initial state (paper eq. 11 for the paper scenario).
 
         Parameters
@@ -324,6 +413,11 @@ class Simulator:
             End time, s (default the scenario's ``simulation.t_end``).
         x0 : ndarray, optional
             Initial dynamic state (default :meth:`Chain.x0`).
+        controller : Controller, optional
+            Sets the held inputs every ``controller.sample_time`` s (a multiple
+            of the output step), from the outputs measured at that instant.
+        u_held : dict, optional
+            Constant values of held inputs (without a controller).
 
         Returns
         -------
@@ -331,65 +425,88 @@ class Simulator:
         """
         t_end = float(t_end or self.drive.scenario.simulation.t_end)
         h = self.h
-        n_grid = int(round(t_end / h))
+        self._uh = np.array([self.chain.inputs[n] for n in self.held], dtype=float)
+        if u_held:
+            for n, v in u_held.items():
+                self._uh[self.held.index(n)] = float(v)
+        ts = None
+        if controller is not None:
+            if not self.held:
+                raise ValueError("a controller needs held_inputs")
+            ts = float(controller.sample_time)
+            if ts < h * (1 - 1e-9) or abs(ts / h - round(ts / h)) > 1e-6:
+                raise ValueError("controller.sample_time must be a multiple of the output step")
         x = (self.chain.x0()[: self.nd] if x0 is None else np.asarray(x0, float)).copy()
         q = np.zeros(self.nq)
         t = 0.0
         modes = self.initial_modes(t, x)
         x = self._project(x, modes)
+        next_sample = 0.0
+        if controller is not None:
+            self._set_held(controller(0.0, self.measure(0.0, x, modes)))
+            next_sample = ts
+            modes = self.consistent_modes(t, x, modes)
         events: list[Event] = []
-        segs: list[tuple[tuple[int, ...], list[np.ndarray], list[np.ndarray], list[np.ndarray]]] = []
-        cur = (tuple(modes), [np.array([t])], [x[:, None]], [q[:, None]])
+        segs: list[_Segment] = []
+        cur = _Segment(tuple(modes))
+        cur.add(np.array([t]), x[:, None], q[:, None], self._uh)
         n_events_here, t_last_event = 0, -1.0
         while t < t_end - 1e-12:
+            if controller is not None and t >= next_sample - 1e-9 * h:
+                self._set_held(controller(t, self.measure(t, x, modes)))
+                next_sample += ts
+                new = self.consistent_modes(t, x, modes)
+                if new != modes:  # e.g. a pressure step below what a stuck clutch needs
+                    self._record_change(events, t, modes, new)
+                    segs.append(cur)
+                    modes = new
+                    cur = _Segment(tuple(modes))
+                    cur.add(np.array([t]), x[:, None], q[:, None], self._uh)
+            t_stop = min(t_end, next_sample) if controller is not None else t_end
             m = self.mode(modes)
             k = int(math.floor(t / h + 1e-9))
             if t > k * h + 1e-12 * max(1.0, t):  # off grid after an event: step to the next grid point
-                H = min((k + 1) * h, t_end) - t
-                xf, dq = m.step()(t, x, H)
+                H = min((k + 1) * h, t_stop) - t
+                xf, dq = m.step()(t, x, H, self._uh)
                 T, X, Q = np.array([t + H]), xf[:, None], (q + dq)[:, None]
             else:
-                T, X, dQ = m.chunk()(t, x)
-                keep = T <= t_end + 1e-9
+                T, X, dQ = m.chunk()(t, x, self._uh)
+                keep = T <= t_stop + 1e-9 * h
                 if not keep.any():
                     keep[0] = True
                 T, X, Q = T[keep], X[:, keep], q[:, None] + dQ[:, keep]
-                if T[-1] > t_end:
-                    T[-1] = t_end
-            # bracket the first event on the samples
-            G = np.array(m.g(T[None, :], X)) if self.chain.clutches else np.zeros((0, len(T)))
-            g0 = np.array(m.g(t, x)).ravel() if self.chain.clutches else np.zeros(0)
+                if T[-1] > t_stop:
+                    T[-1] = t_stop
             hit = None
-            if G.size:
-                neg = (G < -_EV_TOL * (1 + np.abs(G)))
+            U = np.repeat(self._uh[:, None], len(T), axis=1)
+            if self.chain.clutches:
+                G = m.events(T, X, U)
+                neg = G < -_EV_TOL * (1 + np.abs(G))
                 cols = np.nonzero(neg.any(axis=0))[0]
                 if cols.size:
                     hit = int(cols[0])
             if hit is None:
-                cur[1].append(T)
-                cur[2].append(X)
-                cur[3].append(Q)
+                cur.add(T, X, Q, self._uh)
                 t, x, q = float(T[-1]), X[:, -1].copy(), Q[:, -1].copy()
                 continue
             # the bracket [ta, tb] and its start state
             if hit == 0:
-                ta, xa, qa, ga = t, x, q, g0
+                ta, xa, qa = t, x, q
             else:
-                ta, xa, qa, ga = float(T[hit - 1]), X[:, hit - 1], Q[:, hit - 1], G[:, hit - 1]
-                cur[1].append(T[:hit])
-                cur[2].append(X[:, :hit])
-                cur[3].append(Q[:, :hit])
+                ta, xa, qa = float(T[hit - 1]), X[:, hit - 1], Q[:, hit - 1]
+                cur.add(T[:hit], X[:, :hit], Q[:, :hit], self._uh)
+            ga = m.events(np.array([ta]), xa[:, None], self._uh[:, None])[:, 0]
             tb = float(T[hit])
             step = m.step()
+            uh = self._uh
             best: tuple[float, int] | None = None
             for i in np.nonzero(G[:, hit] < -_EV_TOL * (1 + np.abs(G[:, hit])))[0]:
                 def gi(H: float, i: int = int(i)) -> float:
                     if H <= 0:
                         return float(ga[i])
-                    xe, _ = step(ta, xa, H)
-                    return float(np.array(m.g(ta + H, xe)).ravel()[i])
-                lo = gi(0.0)
-                if lo < 0:  # already violated at the bracket start (grazing): switch now
+                    xe, _ = step(ta, xa, H, uh)
+                    return float(m.events(np.array([ta + H]), xe[:, None], uh[:, None])[i, 0])
+                if gi(0.0) < 0:  # already violated at the bracket start (grazing): switch now
                     He = 0.0
                 else:
                     He = brentq(gi, 0.0, tb - ta, xtol=1e-14, rtol=4 * np.finfo(float).eps, maxiter=200)
@@ -398,7 +515,7 @@ class Simulator:
             assert best is not None
             He, gi_idx = best
             if He > 0:
-                xe, dq = step(ta, xa, He)
+                xe, dq = step(ta, xa, He, uh)
                 qe = qa + dq
             else:
                 xe, qe = xa.copy(), qa.copy()
@@ -410,42 +527,44 @@ class Simulator:
                 new[j] = FORWARD if second == 0 else BACKWARD
             else:
                 new[j] = STUCK
-                # slip reached zero: remove the O(tol) residual exactly
             new = self.consistent_modes(te, self._project(xe, new) if new[j] == STUCK else xe, new)
-            xe_post = self._project(xe, new)
-            cur[1].append(np.array([te]))
-            cur[2].append(xe[:, None])
-            cur[3].append(qe[:, None])
-            segs.append(cur)
-            for jj, c in enumerate(self.chain.clutches):
-                if new[jj] != modes[jj]:
-                    events.append(Event(te, c.name, MODE_NAMES[new[jj]]))
             if new == modes:
-                # slip crossed zero but the clutch cannot hold: it reverses
-                new[j] = -modes[j] if modes[j] != STUCK else new[j]
-                events.append(Event(te, clutch.name, MODE_NAMES[new[j]]))
+                # the slip crossed zero but the clutch cannot hold: it slips on the other way
+                new[j] = -modes[j]
+            xe_post = self._project(xe, new)
+            cur.add(np.array([te]), xe[:, None], qe[:, None], self._uh)
+            segs.append(cur)
+            self._record_change(events, te, modes, new)
             n_events_here = n_events_here + 1 if te - t_last_event < 1e-9 else 0
             t_last_event = te
             if n_events_here > 20:
                 raise ModelError(f"clutch {clutch.name!r} chatters at t = {te:.6g} s (mode changes without progress)")
             modes = new
             t, x, q = te, xe_post, qe
-            cur = (tuple(modes), [np.array([t])], [x[:, None]], [q[:, None]])
+            cur = _Segment(tuple(modes))
+            cur.add(np.array([t]), x[:, None], q[:, None], self._uh)
         segs.append(cur)
-        return self._assemble(segs, events, n_grid)
+        return self._assemble(segs, events)
 
-    def _assemble(self, segs: list, events: list[Event], n_grid: int) -> SimulationResult:
-        Ts, Xs, Qs, Ys, Ms = [], [], [], [], []
-        for modes, tl, xl, ql in segs:
-            T = np.concatenate(tl)
-            X = np.concatenate(xl, axis=1)
-            Q = np.concatenate(ql, axis=1)
-            Y = np.array(self.mode(modes).out(T[None, :], X))
+    def _set_held(self, values: dict[str, float]) -> None:
+        for n, v in values.items():
+            self._uh[self.held.index(n)] = float(v)
+
+    def _record_change(self, events: list[Event], t: float, old: Sequence[int], new: Sequence[int]) -> None:
+        for jj, c in enumerate(self.chain.clutches):
+            if new[jj] != old[jj]:
+                events.append(Event(t, c.name, MODE_NAMES[new[jj]]))
+
+    def _assemble(self, segs: list[_Segment], events: list[Event]) -> SimulationResult:
+        Ts, Xs, Qs, Ys, Ms, Us = [], [], [], [], [], []
+        for sg in segs:
+            T, X, Q, U = sg.arrays()
             Ts.append(T)
             Xs.append(X)
             Qs.append(Q)
-            Ys.append(Y)
-            Ms.append(np.tile(np.array(modes, dtype=int), (len(T), 1)))
+            Us.append(U)
+            Ys.append(self.mode(sg.modes).outputs(T, X, U))
+            Ms.append(np.tile(np.array(sg.modes, dtype=int), (len(T), 1)))
         T = np.concatenate(Ts)
         X = np.concatenate(Xs, axis=1)
         Q = np.concatenate(Qs, axis=1)
@@ -454,8 +573,32 @@ class Simulator:
         y = {k: Y[i] for i, k in enumerate(keys)}
         energy = {k: Q[i] for i, k in enumerate(self.chain.energy_keys)}
         modes = np.concatenate(Ms, axis=0) if Ms else np.zeros((len(T), 0), int)
-        return SimulationResult(T, y, X, energy, modes, events, self.drive,
-                                {"method": self.backend.name, "n_samples": int(len(T))})
+        stats = {"method": self.backend.name, "n_samples": int(len(T))}
+        if self.held:
+            Uall = np.concatenate(Us, axis=1)
+            stats["held_inputs"] = {n: Uall[i] for i, n in enumerate(self.held)}
+        return SimulationResult(T, y, X, energy, modes, events, self.drive, stats)
+
+
+class _Segment:
+    """Samples of one mode interval."""
+
+    def __init__(self, modes: tuple[int, ...]) -> None:
+        self.modes = modes
+        self._t: list[np.ndarray] = []
+        self._x: list[np.ndarray] = []
+        self._q: list[np.ndarray] = []
+        self._u: list[np.ndarray] = []
+
+    def add(self, T: np.ndarray, X: np.ndarray, Q: np.ndarray, uh: np.ndarray) -> None:
+        self._t.append(T)
+        self._x.append(X)
+        self._q.append(Q)
+        self._u.append(np.repeat(uh[:, None], len(T), axis=1))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return (np.concatenate(self._t), np.concatenate(self._x, axis=1), np.concatenate(self._q, axis=1),
+                np.concatenate(self._u, axis=1))
 
 
 def simulate(drive: Drive, t_end: float | None = None, **kw: Any) -> SimulationResult:
