@@ -1,0 +1,129 @@
+"""Speed of the event-exact start-up simulation, and its accuracy against RK4.
+
+Builds the ``railcar_laden`` lamellar drive and its :class:`Simulator` once,
+then times repeated 5 s start-ups (median wall time over ``--runs`` runs;
+target <= 10 ms on a 2-core machine).  In the same run a fixed-step RK4
+reference (``dt = 1e-5`` s) is simulated and the maximum relative error of the
+speeds ``n1``, ``n2`` and ``v`` on the common 1 ms grid is printed with
+PASS/FAIL against 1e-6.
+
+Usage::
+
+    python benchmarks/sim_speed.py [--runs N] [--t-end S] [--dt S] [--json]
+
+Timings on a shared machine are noisy; the median and the spread are printed
+as measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from dmu_control.powertrain import build_drive
+from dmu_control.scenario import load, resolve
+from dmu_control.simulate import Simulator
+
+TARGET_S = 10e-3
+TOL = 1e-6
+
+
+def on_grid(res, key: str, grid: np.ndarray) -> np.ndarray:
+    """Samples at the grid times (the first of the two samples at an event time)."""
+    t = np.round(res.t, 9)
+    idx = np.searchsorted(t, grid)
+    if np.any(idx >= len(t)) or np.any(t[np.minimum(idx, len(t) - 1)] != grid):
+        raise RuntimeError("result does not contain the whole output grid")
+    return res.y[key][idx]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="railcar_laden")
+    ap.add_argument("--runs", type=int, default=25, help="timed runs (>= 20)")
+    ap.add_argument("--t-end", type=float, default=5.0)
+    ap.add_argument("--dt", type=float, default=1e-5, help="RK4 reference step, s")
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON")
+    args = ap.parse_args(argv)
+
+    sc = load(resolve(args.scenario))
+    t0 = time.perf_counter()
+    drive = build_drive(sc, "lamellar")
+    sim = Simulator(drive)
+    t_build = time.perf_counter() - t0
+    # first run: compiles the integrators of every visited mode (lazily)
+    t0 = time.perf_counter()
+    exact = sim.run(args.t_end)
+    t_first = time.perf_counter() - t0
+    times = []
+    for _ in range(max(args.runs, 1)):
+        t0 = time.perf_counter()
+        sim.run(args.t_end)
+        times.append(time.perf_counter() - t0)
+    med = statistics.median(times)
+
+    t0 = time.perf_counter()
+    rk_sim = Simulator(drive, method="rk4", dt=args.dt)
+    ref = rk_sim.run(args.t_end)
+    t_rk4 = time.perf_counter() - t0
+
+    h = sim.h
+    grid = np.round(np.arange(0.0, args.t_end + h / 2, h), 9)
+    errors = {}
+    for k in ("n1", "n2", "v"):
+        ye, yr = on_grid(exact, k, grid), on_grid(ref, k, grid)
+        errors[k] = float(np.max(np.abs(ye - yr)) / max(float(np.max(np.abs(yr))), 1e-300))
+    worst = max(errors.values())
+    ok = worst <= TOL
+    lock_e, lock_r = exact.lockup_time(), ref.lockup_time()
+
+    out = {
+        "scenario": args.scenario,
+        "variant": "lamellar",
+        "t_end_s": args.t_end,
+        "runs": len(times),
+        "build_s": t_build,
+        "first_run_s": t_first,
+        "median_run_s": med,
+        "min_run_s": min(times),
+        "max_run_s": max(times),
+        "target_s": TARGET_S,
+        "meets_target": med <= TARGET_S,
+        "n_samples": int(len(exact.t)),
+        "events": [(e.t, e.element, e.mode) for e in exact.events],
+        "rk4_dt_s": args.dt,
+        "rk4_s": t_rk4,
+        "rk4_rel_error": errors,
+        "rk4_lockup_diff_s": (None if lock_e is None or lock_r is None else abs(lock_e - lock_r)),
+        "tolerance": TOL,
+        "pass": ok,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+    }
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"scenario {args.scenario}, lamellar, {args.t_end:g} s start-up, {len(exact.t)} samples, "
+              f"events {[(round(e.t, 4), e.element, e.mode) for e in exact.events]}")
+        print(f"build (drive + Simulator): {1e3 * t_build:.1f} ms; first run (compiles modes): "
+              f"{1e3 * t_first:.1f} ms")
+        print(f"median wall time over {len(times)} runs: {1e3 * med:.2f} ms "
+              f"(min {1e3 * min(times):.2f}, max {1e3 * max(times):.2f}; target <= {1e3 * TARGET_S:.0f} ms: "
+              f"{'met' if med <= TARGET_S else 'NOT met'})")
+        print(f"RK4 reference dt = {args.dt:g} s: {t_rk4:.2f} s (build + run)")
+        print("max relative error vs RK4 on the 1 ms grid: "
+              + ", ".join(f"{k} {v:.2e}" for k, v in errors.items())
+              + (f"; lock-up time difference {out['rk4_lockup_diff_s']:.2e} s" if out["rk4_lockup_diff_s"]
+                 is not None else ""))
+        print(f"{'PASS' if ok else 'FAIL'}: worst {worst:.2e} {'<=' if ok else '>'} {TOL:g}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

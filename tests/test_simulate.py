@@ -1,0 +1,233 @@
+"""Event-exact start-up simulation of the shipped scenarios.
+
+Energy balance, the paper's reported behaviour, no chatter at lock-up, jerk
+from the model, and the acceleration step at lock-up.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from dmu_control.chain import STUCK
+from dmu_control.metrics import compute_metrics, energy_balance
+from dmu_control.powertrain import VARIANTS, build_drive
+from dmu_control.simulate import Simulator
+from dmu_control.units import RPM
+
+from conftest import SHIPPED, shipped
+
+
+@functools.lru_cache(maxsize=None)
+def run(name: str, variant: str):
+    """One simulation per (scenario, variant) and session; results are read-only."""
+    sc = shipped(name)
+    res = Simulator(build_drive(sc, variant)).run()
+    return res, compute_metrics(res)
+
+
+def _cases():
+    for name in SHIPPED:
+        sc = shipped(name)
+        for v in VARIANTS:
+            if v in ("flexible", "lamellar-paper") and sc.coupling is None:
+                continue
+            if v != "flexible" and sc.clutch is None:
+                continue
+            yield name, v
+
+
+CASES = list(_cases())
+
+
+def test_every_shipped_scenario_has_all_three_variants():
+    assert len(CASES) == 3 * len(SHIPPED)
+
+
+@pytest.mark.parametrize("name,variant", CASES)
+def test_energy_balance(name, variant):
+    res, m = run(name, variant)
+    eb = energy_balance(res)
+    assert m["energy_balance_rel_error"] == eb["rel_error"]
+    assert eb["rel_error"] <= 1e-6
+    # the terms are physical: losses dissipate, the engine does positive work
+    assert eb["engine_work_J"] > 0
+    assert eb["viscous_loss_J"] >= 0
+    if variant != "lamellar-paper":  # eq. 10's signless M_c can do positive work: not physical
+        assert eb["slip_energy_J"] >= -1e-9 * eb["engine_work_J"]
+    assert eb["resistance_work_J"] >= 0
+    assert eb["delta_kinetic_J"] > 0
+
+
+@pytest.mark.parametrize("name,variant", CASES)
+def test_samples_and_events_are_consistent(name, variant):
+    res, _ = run(name, variant)
+    t = res.t
+    assert t[0] == 0.0
+    assert t[-1] == pytest.approx(shipped(name).simulation.t_end, abs=1e-12)
+    assert np.all(np.diff(t) >= 0)
+    # every output-grid point is present
+    h = shipped(name).simulation.output_step
+    grid = np.arange(0.0, t[-1] + h / 2, h)
+    k = np.clip(np.searchsorted(t, grid), 1, len(t) - 1)
+    assert np.all(np.minimum(np.abs(t[k] - grid), np.abs(t[k - 1] - grid)) < 1e-9)
+    # an event appears twice (before/after the mode change), nothing else does
+    dup = t[1:][np.diff(t) == 0]
+    assert sorted(set(np.round(dup, 12))) == sorted(set(np.round([e.t for e in res.events], 12)))
+    for k, y in res.y.items():
+        assert np.all(np.isfinite(y)), k
+
+
+def test_paper_initial_conditions_eq11():
+    for v in VARIANTS:
+        res, _ = run("paper_dmmu", v)
+        assert np.all(res.x[: 2 * res.drive.chain.n_clusters, 0] == 0.0)
+
+
+# ---------------------------------------------------------------------------
+# Lock-up: once, no chatter, slip stays zero; the acceleration step is reported
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["railcar_laden", "paper_dmmu", "railcar_empty"])
+def test_lockup_happens_once_in_a_normal_lamellar_startup(name):
+    res, m = run(name, "lamellar")
+    clutch_events = [e for e in res.events if e.element == "clutch"]
+    assert [e.mode for e in clutch_events] == ["stuck"]
+    t_lock = clutch_events[0].t
+    assert m["lockup_time_s"] == t_lock == res.lockup_time()
+    j = [c.name for c in res.drive.chain.clutches].index("clutch")
+    after = res.t > t_lock
+    assert np.all(res.modes[after, j] == STUCK)
+    scale = np.max(np.abs(res.y["n1"]))
+    assert np.max(np.abs(res.y["slip"][after])) <= 1e-9 * scale
+    # before lock-up the clutch slips forward (engine faster than gearbox input)
+    assert np.all(res.y["slip"][(res.t > 0) & (res.t < t_lock)] > 0)
+
+
+@pytest.mark.parametrize("name", ["railcar_laden", "paper_dmmu"])
+def test_accel_step_at_lockup_is_the_jump_of_a(name):
+    res, m = run(name, "lamellar")
+    t_lock = m["lockup_time_s"]
+    idx = np.nonzero(res.t == t_lock)[0]
+    assert len(idx) == 2
+    jump = res.y["a"][idx[1]] - res.y["a"][idx[0]]
+    assert m["accel_step_at_lockup_m_s2"] == pytest.approx(abs(jump), rel=1e-12, abs=1e-15)
+    # a real lurch: the sliding torque (capacity) differs from what the locked clutch transmits
+    assert abs(jump) > 1e-3
+    # the jump is the model's: acceleration right before/after from the 1 ms neighbours agree with it
+    a = res.y["a"]
+    assert abs(a[idx[0]] - a[idx[0] - 1]) < 0.1 * abs(jump)
+    assert abs(a[idx[1] + 1] - a[idx[1]]) < 0.1 * abs(jump)
+
+
+@pytest.mark.parametrize("variant", ["flexible", "lamellar-paper"])
+def test_no_lockup_metrics_without_a_stick_slip_clutch(variant):
+    _, m = run("railcar_laden", variant)
+    assert m["lockup_time_s"] is None
+    assert m["accel_step_at_lockup_m_s2"] == 0.0
+
+
+# ---------------------------------------------------------------------------
+# Jerk comes from the model, not from differencing samples
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name,variant", [("paper_dmmu", "flexible"), ("paper_dmmu", "lamellar"),
+                                          ("railcar_laden", "lamellar"), ("railcar_laden", "flexible"),
+                                          ("railcar_empty", "lamellar-paper")])
+def test_jerk_matches_central_difference_of_acceleration(name, variant):
+    res, m = run(name, variant)
+    t, a, jerk = res.t, res.y["a"], res.y["jerk"]
+    i = np.arange(1, len(t) - 1)
+    ok = (t[i + 1] > t[i]) & (t[i] > t[i - 1])
+    for e in res.events:  # central differences across an event are meaningless
+        ok &= np.abs(t[i] - e.t) > 2.5e-3
+    i = i[ok]
+    fd = (a[i + 1] - a[i - 1]) / (t[i + 1] - t[i - 1])
+    err = np.abs(fd - jerk[i])
+    jmax = np.max(np.abs(jerk))
+    assert jmax > 0.1
+    assert m["peak_abs_jerk_m_s3"] == jmax
+    # O(h^2) differencing error plus kinks of the tables (engine curve, mu table)
+    assert np.percentile(err, 99) <= 5e-3 * jmax
+    assert np.max(err) <= 5e-2 * jmax
+    assert np.median(err) <= 1e-4 * jmax
+
+
+# ---------------------------------------------------------------------------
+# The paper's reported behaviour (Fig. 4 / Fig. 5), paper_dmmu.toml
+# ---------------------------------------------------------------------------
+
+
+def test_paper_flexible_clutch_reproduction():
+    res, m = run("paper_dmmu", "flexible")
+    y = res.y
+    assert y["Mk"][0] == pytest.approx(1500.0, rel=0.05)
+    assert m["equilibrium_time_s"] == pytest.approx(1.15, abs=0.15)
+    # the twist swings to both signs before it dies out
+    d = y["dphi"]
+    assert d.max() > 0 and d.min() < 0
+    assert d.min() < -1e-4
+    last = res.t > res.t[-1] - 1.0
+    assert np.ptp(d[last]) < 0.05 * np.max(np.abs(d))
+    assert res.events == []
+
+
+def test_paper_lamellar_clutch_reproduction():
+    res, m = run("paper_dmmu", "lamellar")
+    assert m["lockup_time_s"] == pytest.approx(2.75, abs=0.2)
+    assert m["equilibrium_time_s"] == pytest.approx(3.15, abs=0.3)
+    i = res.t >= m["lockup_time_s"]
+    np.testing.assert_allclose(res.y["n1"][i], res.y["n2"][i], rtol=1e-9, atol=1e-9)
+    assert res.y["Mk"][0] == pytest.approx(1500.0, rel=0.05)
+
+
+def test_simulator_is_reusable_and_deterministic():
+    sim = Simulator(build_drive(shipped("paper_dmmu"), "lamellar"))
+    r1 = sim.run(3.0)
+    r2 = sim.run(3.0)
+    np.testing.assert_array_equal(r1.t, r2.t)
+    np.testing.assert_array_equal(r1.x, r2.x)
+    assert r1.events == r2.events
+    # and it matches the default-length run up to 3 s
+    r0, _ = run("paper_dmmu", "lamellar")
+    k = np.searchsorted(r0.t, 2.5)
+    np.testing.assert_allclose(r1.x[:, :k], r0.x[:, :k], rtol=1e-12, atol=1e-12)
+
+
+def test_railcar_launch_is_plausible():
+    """The laden railcar launches in first gear without stalling and below the comfort limits' scale."""
+    res, m = run("railcar_laden", "lamellar")
+    sc = shipped("railcar_laden")
+    assert m["min_engine_speed_rpm"] > sc.engine.stall_speed / RPM
+    assert not m["stalled"]
+    assert 0.0 < m["peak_abs_accel_m_s2"] < 2.5
+    assert m["slip_energy_J"] == pytest.approx(np.trapezoid(res.y["P_slip"], res.t), rel=1e-3)
+    assert 0 < m["slip_energy_J"] < sc.clutch.max_slip_energy * 2
+    assert res.y["v"][-1] > 0
+
+
+def test_rk4_reference_agrees_with_event_exact_result():
+    """A short fixed-step RK4 run (dt = 1e-4 s) agrees on speeds to 1e-6 relative."""
+    d = build_drive(shipped("paper_dmmu"), "lamellar")
+    t_end = 3.0
+    exact = Simulator(d).run(t_end)
+    ref = Simulator(d, method="rk4", dt=1e-4).run(t_end)
+    assert [(e.element, e.mode) for e in ref.events] == [(e.element, e.mode) for e in exact.events]
+    assert ref.events[0].t == pytest.approx(exact.events[0].t, abs=1e-6)
+    grid = np.round(np.arange(0.0, t_end + 5e-4, 1e-3), 9)
+    for k in ("n1", "n2", "v"):
+        ye = _on_grid(exact, k, grid)
+        yr = _on_grid(ref, k, grid)
+        assert np.max(np.abs(ye - yr)) <= 1e-6 * np.max(np.abs(ye)), k
+
+
+def _on_grid(res, key, grid):
+    """Samples of ``key`` at the grid times (first occurrence at an event time)."""
+    t = np.round(res.t, 9)
+    idx = np.searchsorted(t, grid)
+    assert np.all(t[idx] == grid)
+    return res.y[key][idx]
