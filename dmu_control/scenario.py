@@ -137,6 +137,29 @@ class Comfort:
                             default=1.0, check="gt0")
 
 
+@dataclass(frozen=True, kw_only=True)
+class Optimization:
+    """Settings of the optimal pressure schedule (:mod:`dmu_control.ocp`)."""
+
+    w_jerk: float = _f("dimensionless", "cost weight of the integrated squared jerk, per m^2/s^5", default=1.0,
+                       check="ge0")
+    w_energy: float = _f("dimensionless", "cost weight of the clutch slip energy, per kJ", default=0.01,
+                         check="ge0")
+    w_time: float = _f("dimensionless", "cost weight of the engagement time, per s", default=0.0, check="ge0")
+    t_max: float = _f("time", "longest allowed engagement time (slip phase) T_max", default=6.0, check="gt0")
+    settle_time: float = _f("time", "window after lock-up included in the cost and the replay", default=1.0,
+                            check="gt0")
+    stall_margin: float = _f("angular_speed", "engine speed kept above engine.stall_speed", default=10.47,
+                             check="ge0")
+    lockup_margin: float = _f("dimensionless", "static capacity held after lock-up over the peak full-load "
+                              "torque (0.3 = 30 %)", default=0.3, check="ge0")
+    intervals: int = _f("int", "N: control intervals of the slip phase", default=100, check="gt0")
+    settle_intervals: int = _f("int", "intervals of the post-lock-up window (0 = N/4)", default=0, check="ge0")
+    max_substep: float = _f("time", "largest RK4 sub-step (resolves the torsional modes)", default=4.0e-3,
+                            check="gt0")
+    solver: str = _f("str", "NLP solver", default="ipopt", choices=("ipopt", "fatrop"))
+
+
 SECTIONS: dict[str, tuple[type, bool]] = {
     "meta": (Meta, False),
     "engine": (Engine, True),
@@ -148,6 +171,7 @@ SECTIONS: dict[str, tuple[type, bool]] = {
     "vehicle": (Vehicle, True),
     "simulation": (Simulation, False),
     "comfort": (Comfort, False),
+    "optimization": (Optimization, False),
 }
 
 
@@ -166,6 +190,7 @@ class Scenario:
     pressure: Pressure | None = None
     simulation: Simulation = field(default_factory=Simulation)
     comfort: Comfort = field(default_factory=Comfort)
+    optimization: Optimization | None = None
 
     @property
     def name(self) -> str:
@@ -408,19 +433,36 @@ def load(path: str | Path) -> Scenario:
     return from_dict(data, str(p))
 
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+def _scenario_dir() -> Path:
+    """Shipped scenarios: package data when installed, else the repository's folder."""
+    here = Path(__file__).resolve().parent
+    for cand in (here / "scenarios", here.parent / "scenarios"):
+        if cand.is_dir() and any(cand.glob("*.toml")):
+            return cand
+    return here.parent / "scenarios"
+
+
+SCENARIO_DIR = _scenario_dir()
 DEFAULT_SCENARIO = "railcar_laden"
+
+
+def shipped_scenarios() -> list[Path]:
+    """The shipped scenario files (sweep definitions, which have a ``[sweep]`` table, excluded)."""
+    out = []
+    for p in sorted(SCENARIO_DIR.glob("*.toml")):
+        try:
+            if "sweep" in tomllib.loads(p.read_text(encoding="utf-8")):
+                continue
+        except (OSError, tomllib.TOMLDecodeError):
+            pass
+        out.append(p)
+    return out
 
 
 def resolve(name_or_path: str | Path) -> Path:
     """Accept a path, or the name of a shipped scenario (``railcar_laden``)."""
     p = Path(name_or_path)
-    if p.exists() or p.suffix == ".toml":
+    if p.exists() or p.suffix == ".toml" or p.parent != Path("."):
         return p
-    from importlib import resources
-
-    shipped = resources.files("dmu_control") / "scenarios" / f"{name_or_path}.toml"
-    if shipped.is_file():
-        return Path(str(shipped))
     cand = SCENARIO_DIR / f"{name_or_path}.toml"
     return cand if cand.exists() else p
