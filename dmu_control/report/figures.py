@@ -71,3 +71,38 @@ def startup_figure(res: SimulationResult, title: str | None = None) -> Figure:
         fig.suptitle(title or f"{res.drive.scenario.name}: {res.drive.variant} clutch, gear {res.drive.gear}")
         fig.tight_layout()
     return fig
+
+
+def overlay_figure(cases: list, title: str | None = None) -> Figure:
+    """The comparison's cases overlaid in the paper's Fig. 4/5 quantities.
+
+    ``cases`` are :class:`dmu_control.compare.ComfortCase` objects.
+    """
+    with plt.style.context(STYLE):
+        fig, axes = plt.subplots(3, 2, sharex=True, figsize=(10, 8))
+        panels = (("Mk", "engine torque $M_k$ [N m]", 1.0), ("Mc", "clutch / coupling torque $M_c$ [N m]", 1.0),
+                  ("n1", "clutch input speed $n_1$ [rpm]", 1 / RPM), ("n2", "clutch output speed $n_2$ [rpm]", 1 / RPM),
+                  ("a", "acceleration [m/s$^2$]", 1.0), ("jerk", "jerk [m/s$^3$]", 1.0))
+        for ax, (key, label, scale) in zip(axes.flat, panels):
+            for c in cases:
+                ax.plot(c.result.t, c.result.y[key] * scale, label=c.label)
+            ax.set_ylabel(label)
+        for ax in axes[-1]:
+            ax.set_xlabel("time [s]")
+        sc = cases[0].result.drive.scenario
+        for ax, lim in ((axes[2, 0], sc.comfort.accel_limit), (axes[2, 1], sc.comfort.jerk_limit)):
+            ax.axhline(lim, color="k", linestyle=":", linewidth=0.8)
+            ax.axhline(-lim, color="k", linestyle=":", linewidth=0.8)
+        axes[0, 0].legend(loc="best")
+        fig.suptitle(title or f"{sc.name}: comfort comparison, gear {cases[0].result.drive.gear}")
+        fig.tight_layout()
+    return fig
+
+
+def save_png(fig: Figure, stem: Path) -> Path:
+    """Save ``fig`` as ``stem.png`` only (reports keep their size small); close it."""
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    png = stem.with_suffix(".png")
+    fig.savefig(png, metadata={"Software": None})
+    plt.close(fig)
+    return png

@@ -1,0 +1,234 @@
+"""The one-command engineering report (``dmu-control report``).
+
+Sections: scenario and resolved parameters; equations of motion; eigen-
+frequencies and mode shapes per gear; Bode plots; Campbell diagram with
+critical speeds; start-up waveforms (paper Fig. 4 / Fig. 5); optimal pressure
+schedule with replay check and Pareto front; comfort comparison with
+verdicts; solver statistics; provenance.  Every figure has its data next to
+it (CSV/JSON); the whole folder is published atomically.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..compare import TABLE_ROWS, compare, comparison_json, comparison_markdown, format_value
+from ..io_results import timeseries_columns
+from ..output import Staging, csv_text, staged_output
+from ..powertrain import build_drive, default_schedule
+from ..provenance import provenance
+from ..scenario import Scenario, units_of_fields
+from ..schedule import PressureSchedule
+from . import figures
+from .document import Figure, Para, Pre, Section, Table, to_html, to_markdown
+
+Log = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class ReportSettings:
+    """How much work the report does.
+
+    ``quick`` (used by the test suite) reduces the OCP grid and the number of
+    Pareto points; the figures and tables are the same kinds.
+    """
+
+    quick: bool = False
+    ocp_N: int = 100
+    pareto_points: int = 10
+    decimate: int = 5  # keep every n-th sample in the report's CSVs (events always kept)
+
+    @classmethod
+    def reduced(cls) -> ReportSettings:
+        return cls(quick=True, ocp_N=40, pareto_points=3, decimate=10)
+
+
+def _nolog(msg: str) -> None:
+    pass
+
+
+def comparison_schedules(sc: Scenario, gear: int, *, optimal: bool = True, N: int | None = None,
+                         log: Log = _nolog) -> tuple[PressureSchedule, PressureSchedule | None, Any]:
+    """Baseline ramp, optimal schedule and the OCP result for a scenario and gear.
+
+    The ramp is the best linear ramp of :mod:`dmu_control.baselines`; the
+    optimal schedule comes from :func:`dmu_control.ocp.optimize_schedule`.
+    """
+    from .. import baselines, ocp
+
+    log("searching the best linear ramp")
+    ramp = baselines.best_ramp(sc, gear).schedule
+    if not optimal:
+        return ramp, None, None
+    log("solving the optimal-control problem")
+    kw = {} if N is None else {"N": N}
+    res = ocp.optimize_schedule(sc, gear=gear, **kw)
+    return ramp, res.schedule, res
+
+
+def _decimated_columns(res: Any, every: int) -> dict[str, Any]:
+    cols = timeseries_columns(res)
+    t = res.t
+    keep = np.zeros(len(t), bool)
+    keep[::every] = True
+    keep[-1] = True
+    dup = np.nonzero(np.diff(t) == 0)[0]
+    keep[dup] = True
+    keep[dup + 1] = True
+    return {k: (np.asarray(v)[keep] if not isinstance(v, list) else [x for x, kk in zip(v, keep) if kk])
+            for k, v in cols.items()}
+
+
+def _fig(st: Staging, fig: Any, name: str) -> str:
+    figures.save_png(fig, st.path(f"figures/{name}"))
+    return f"figures/{name}.png"
+
+
+def _params_section(sc: Scenario) -> Section:
+    units = units_of_fields()
+    d = sc.to_dict()
+    rows = []
+    for sec in ("engine", "coupling", "clutch", "hydraulics", "gearbox", "vehicle", "simulation", "comfort"):
+        obj = d.get(sec)
+        if not obj:
+            continue
+        for k, v in obj.items():
+            if isinstance(v, list):
+                val = ", ".join(f"{x:.6g}" for x in v) if v else "—"
+            elif isinstance(v, float):
+                val = f"{v:.6g}"
+            else:
+                val = str(v)
+            rows.append([f"{sec}.{k}", val, units.get(f"{sec}.{k}", "")])
+    paper = [[k, (", ".join(f"{x:.6g}" for x in v) if isinstance(v, list) else
+                  ("—" if v is None else f"{v:.6g}"))] for k, v in sc.paper().items()]
+    return Section("Scenario and resolved parameters", anchor="parameters").add(
+        Para(f"Scenario `{sc.name}` ({sc.meta.description}). Case: {sc.meta.clutch_case}. "
+             f"Start-up gear {sc.gearbox.gear}, i_t = {sc.i_t():.4g}. All values resolved to SI units."),
+        Table(["paper symbol", "value (SI)"], paper, "The paper's symbols (eq. 2–10)."),
+        Table(["key", "value", "unit"], rows, "Every resolved parameter."),
+    )
+
+
+def _equations_section(sc: Scenario) -> Section:
+    d = build_drive(sc, "flexible" if sc.coupling else "lamellar", engine_model=False, resistance_model=False)
+    p = sc.paper()
+    text = (
+        "Flexible clutch (paper eq. 6/7), generalised coordinates φ1 (clutch input) and φ2 (clutch output):\n"
+        "  I1 φ1'' + b1 φ1' + c (φ1' − φ2') + k (φ1 − φ2) = Mk\n"
+        "  J2 φ2'' + b2 φ2' − c (φ1' − φ2') − k (φ1 − φ2) = −Mr\n"
+        "  J2 = I2 + I3 / i_t² + m_t R² / i_t²   (eq. 2),  i_t = i_g · i_dg\n"
+        "Lamellar clutch as printed (eq. 9/10): right-hand sides Mk − Mc and Mc − Mr, Mc = S p f n R_c.\n"
+        "Physical lamellar clutch (this package): engine → coupling (k, c) → drum → friction interface →\n"
+        "  gearbox; sliding Mc = sign(Δω) μ(|Δω|) n R_c S max(p − p_kiss, 0); stuck while the needed\n"
+        "  torque ≤ peak · μ(0) · n R_c S (p − p_kiss); hydraulics τ ṗ = p_cmd − p.\n"
+        "Outputs: Mr = F R / i_t (Davis A + B v + C v² + m g sin θ at the wheel), Mpr = b1 ω1 + b2 ω2,\n"
+        "  Mt = Mr + Mpr (our definition), v = R φ2' / i_t.\n"
+    )
+    rows = []
+    for g in range(1, len(sc.gearbox.ratios) + 1):
+        dg = build_drive(sc, d.variant, g, engine_model=False, resistance_model=False)
+        rows.append([str(g), f"{sc.i_t(g):.4g}", f"{dg.J2:.5g}"])
+    k = p["k"]
+    return Section("Equations of motion", anchor="equations").add(
+        Pre(text),
+        Para(f"Matrices of eq. 7 for this scenario: M = diag(I1, J2) with I1 = {p['I1']:.5g} kg m², "
+             f"B = diag(b1, b2) = diag({p['b1']:.4g}, {p['b2']:.4g}) N m s/rad"
+             + (f", K = k [[1, −1], [−1, 1]] with k = {k:.5g} N m/rad, c = {p['c']:.4g} N m s/rad." if k else ".")),
+        Table(["gear", "i_t", "J2 [kg m²]"], rows, "Reduced clutch-output inertia per gear (eq. 2)."),
+        Para("The paper's misprints are corrected: R is the wheel radius; eq. 6 and eq. 9 first lines read "
+             "I1 φ1''; M_τ in eq. 9 is m_t; eq. 3 reads φ3' = φ2' / i_t and v = R φ2' / i_t."),
+    )
+
+
+def _startup_section(st: Staging, sc: Scenario, cases: list[Any], settings: ReportSettings) -> Section:
+    sec = Section("Start-up waveforms (paper Fig. 4 and Fig. 5)", anchor="startup")
+    for c in cases:
+        name = f"startup_{c.key}"
+        st.write_text(f"figures/{name}.csv", csv_text(_decimated_columns(c.result, settings.decimate)))
+        path = _fig(st, figures.startup_figure(c.result, f"{sc.name}: {c.label}"), name)
+        lk = c.metrics["lockup_time_s"]
+        eq = c.metrics["equilibrium_time_s"]
+        sec.add(Figure(path, f"{c.label}: Mk, Mr, Mt, Mpr, Mc; n1, n2, Δφ; acceleration, jerk, pressure. "
+                       f"Lock-up {format_value(lk, '{:.3f}')} s, equilibrium {format_value(eq, '{:.3f}')} s.",
+                       [f"figures/{name}.csv"]))
+    return sec
+
+
+def _comparison_section(st: Staging, sc: Scenario, cases: list[Any]) -> Section:
+    st.write_json("comparison.json", {"scenario": sc.name, "gear": cases[0].result.drive.gear,
+                                      **comparison_json(cases), "provenance": provenance(sc)})
+    st.write_text("comparison.md", f"# Comfort comparison: {sc.name}\n\n" + comparison_markdown(cases, sc))
+    path = _fig(st, figures.overlay_figure(cases), "comparison")
+    header = ["quantity", "unit", *[c.label for c in cases]]
+    rows = [[label, unit, *[format_value(c.metrics.get(key), fmt) for c in cases]]
+            for key, label, unit, fmt in TABLE_ROWS]
+    rows.append(["comfort verdict", "", *["comfortable" if c.verdict["comfortable"] else "not comfortable"
+                                          for c in cases]])
+    return Section("Comfort comparison", anchor="comparison").add(
+        Table(header, rows, "Same start-up, same simulator, same metrics (values as in `comparison.json`)."),
+        Para(f"Comfort limits (assumptions, configurable in `[comfort]`): peak |jerk| ≤ {sc.comfort.jerk_limit:g} "
+             f"m/s³ — no standard gives a launch jerk limit (EN 12299 excludes accelerating and braking); "
+             f"peak |acceleration| ≤ {sc.comfort.accel_limit:g} m/s² for standing passengers (Krašna 2021)."),
+        Figure(path, "The cases overlaid; dotted lines are the comfort limits.", ["comparison.json"]),
+    )
+
+
+def _provenance_section(sc: Scenario, timings: dict[str, float]) -> Section:
+    prov = provenance(sc)
+    rows = [[k, str(v)] for k, v in prov["versions"].items()]
+    return Section("Provenance", anchor="provenance").add(
+        Para(f"Scenario `{sc.source}`, SHA-256 of the resolved parameters `{sc.hash()}`."),
+        Para(f"Command line: `{prov['command_line']}`."),
+        Table(["package", "version"], rows),
+        Table(["stage", "wall time [s]"], [[k, f"{v:.2f}"] for k, v in timings.items()]),
+    )
+
+
+def build_report(sc: Scenario, out_dir: str, settings: ReportSettings | None = None, log: Log = _nolog) -> None:
+    """Write the full report of a scenario into ``out_dir`` (atomically).
+
+    Writes ``index.html``, ``report.md``, ``comparison.json``, ``comparison.md``
+    and ``figures/`` with the data behind every figure.
+    """
+    from . import sections_linear, sections_ocp
+
+    settings = settings or ReportSettings()
+    timings: dict[str, float] = {}
+
+    def stage(name: str) -> Callable[[], None]:
+        log(name)
+        t0 = time.perf_counter()
+
+        def done() -> None:
+            timings[name] = time.perf_counter() - t0
+
+        return done
+
+    gear = sc.gearbox.gear
+    with staged_output(out_dir) as st:
+        sections = [_params_section(sc), _equations_section(sc)]
+        done = stage("linear analysis (modes, Bode, Campbell)")
+        sections += sections_linear.sections(st, sc, _fig)
+        done()
+        done = stage("optimal pressure schedule, baselines and Pareto front")
+        ocp_secs, ramp, optimal = sections_ocp.sections(st, sc, gear, settings, _fig, log)
+        done()
+        done = stage("start-up simulations and comfort comparison")
+        cases = compare(sc, gear, ramp=ramp, optimal=optimal)
+        sections.append(_startup_section(st, sc, cases, settings))
+        sections += ocp_secs
+        sections.append(_comparison_section(st, sc, cases))
+        done()
+        sections.append(_provenance_section(sc, timings))
+        title = f"dmu-control report: {sc.name}"
+        st.write_text("report.md", to_markdown(title, sections))
+        st.write_text("index.html", to_html(title, sections))
+
+
+__all__ = ["ReportSettings", "build_report", "comparison_schedules", "default_schedule"]
