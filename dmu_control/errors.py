@@ -37,7 +37,11 @@ class InputError(DmuError):
         self.key = key
         self.reason = reason
         where = f"{self.source}: {key}: " if key else f"{self.source}: "
-        super().__init__(where + reason)
+        msg = where + reason
+        # one line on stderr, whatever characters a bad key or file name holds
+        if not msg.isprintable():
+            msg = "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode("ascii") for ch in msg)
+        super().__init__(msg)
 
 
 class ScenarioError(InputError):

@@ -271,6 +271,9 @@ def _suggest(key: str, valid: list[str]) -> str:
     return f" (did you mean {close[0]!r}?)" if close else f" (valid: {', '.join(valid)})"
 
 
+_MIN_MAGNITUDE, _MAX_MAGNITUDE = 1e-15, 1e12
+
+
 def _convert(src: str, key: str, raw: Any, f: dataclasses.Field) -> Any:
     kind: str = f.metadata["kind"]
     check: str = f.metadata["check"]
@@ -292,6 +295,11 @@ def _convert(src: str, key: str, raw: Any, f: dataclasses.Field) -> Any:
                 out = to_si(v, kd)
             except UnitParseError as exc:
                 raise ScenarioError(src, k, str(exc)) from None
+        # Values far outside any physical scale overflow the reduced inertias
+        # (J / i_t**2) and the integrator; reject them here, with the key.
+        if out != 0 and not _MIN_MAGNITUDE <= abs(out) <= _MAX_MAGNITUDE:
+            raise ScenarioError(src, k, f"{v!r} is not a plausible value (magnitude outside "
+                                f"{_MIN_MAGNITUDE:g}..{_MAX_MAGNITUDE:g} in SI units)")
         if check == "gt0" and not out > 0:
             raise ScenarioError(src, k, f"must be positive, got {v!r}")
         if check == "ge0" and not out >= 0:
@@ -330,6 +338,11 @@ def _increasing(src: str, key: str, xs: tuple[float, ...], strict: bool = True) 
             raise ScenarioError(src, f"{key}[{i}]", "values must be strictly increasing")
 
 
+def _no_default(section: str) -> bool:
+    f = {f.name: f for f in dataclasses.fields(Scenario)}.get(section)
+    return f is not None and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+
+
 def from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario:
     """Build a :class:`Scenario` from a parsed TOML mapping.
 
@@ -350,6 +363,8 @@ def from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario:
             kw[name] = _section(src, name, cls, data[name])
         elif required:
             raise ScenarioError(src, name, f"missing required section [{name}]")
+        elif _no_default(name):  # optional in the file, always present in the Scenario ([meta])
+            kw[name] = cls()
     sc = Scenario(source=src, **kw)
     _cross_checks(sc)
     return sc

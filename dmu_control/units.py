@@ -7,6 +7,7 @@ python-control) sees plain floats in SI units.
 from __future__ import annotations
 
 import math
+import re
 from functools import lru_cache
 
 import pint
@@ -80,30 +81,52 @@ def to_si(value: object, kind: str) -> float:
     if isinstance(value, (int, float)):
         out = float(value)
     elif isinstance(value, str):
-        text = value.strip()
-        if not text:
-            raise UnitParseError("empty quantity string")
-        try:
-            q = _UREG.Quantity(text)
-        except Exception as exc:  # pint raises several unrelated types
-            raise UnitParseError(f"cannot parse quantity {value!r} ({type(exc).__name__})") from None
-        if not isinstance(q, pint.Quantity):  # a bare number inside a string
-            out = float(q)
-        else:
-            try:
-                out = float(q.to(_unit(si)).magnitude)
-            except pint.DimensionalityError:
-                want = si or "dimensionless"
-                raise UnitParseError(
-                    f"{value!r} has the wrong dimension: expected something convertible to {want}"
-                ) from None
-            except Exception as exc:
-                raise UnitParseError(f"cannot convert {value!r} ({type(exc).__name__})") from None
+        out = _parse(value, si)
     else:
         raise UnitParseError(f"expected a number or a quantity string, got {type(value).__name__}")
     if not math.isfinite(out):
         raise UnitParseError(f"value {value!r} is not finite")
     return out
+
+
+# An exponent in a quantity string must be a short literal (m^2, s**-1): pint
+# evaluates numeric powers exactly, so "9**9**9 m" would hang the loader.
+_POWER = re.compile(r"(\*\*|\^)\s*(\(\s*)?([-+]?[\d.]*)(\s*\))?")
+
+
+@lru_cache(maxsize=4096)
+def _parse(value: str, si: str) -> float:
+    """Quantity string -> SI float (cached: scenarios repeat the same strings)."""
+    text = value.strip()
+    if not text:
+        raise UnitParseError("empty quantity string")
+    if len(text) > 200:
+        raise UnitParseError(f"quantity string too long ({len(text)} characters)")
+    for m in _POWER.finditer(text):
+        rest = text[m.end():].lstrip()
+        num, opened, closed = m.group(3), m.group(2), m.group(4)
+        try:
+            small = abs(float(num)) <= 100.0
+        except ValueError:
+            small = False
+        if not small or bool(opened) != bool(closed) or rest.startswith(("**", "^")):
+            raise UnitParseError(f"cannot parse quantity {value!r} (exponents must be plain numbers up to 100)")
+    try:
+        q = _UREG.Quantity(text)
+    except Exception as exc:  # pint raises several unrelated types
+        raise UnitParseError(f"cannot parse quantity {value!r} ({type(exc).__name__})") from None
+    if not isinstance(q, pint.Quantity):  # a bare number inside a string
+        try:
+            return float(q)
+        except Exception as exc:
+            raise UnitParseError(f"cannot convert {value!r} ({type(exc).__name__})") from None
+    try:
+        return float(q.to(_unit(si)).magnitude)
+    except pint.DimensionalityError:
+        want = si or "dimensionless"
+        raise UnitParseError(f"{value!r} has the wrong dimension: expected something convertible to {want}") from None
+    except Exception as exc:
+        raise UnitParseError(f"cannot convert {value!r} ({type(exc).__name__})") from None
 
 
 RPM = 2.0 * math.pi / 60.0  #: rad/s per rpm
