@@ -1,0 +1,62 @@
+"""``dmu-control bode SCENARIO --out DIR``: frequency responses, resonance peaks and Bode figures."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..linear import (BODE_PAIRS, frequency_grid, frequency_response_columns, frequency_response_data,
+                      linear_model, modal_analysis, resonance_peaks)
+from ..output import csv_text, staged_output
+from ..provenance import provenance
+from ._common import add_scenario_arg, bad_cli, load_scenario, positive_float, progress
+from ._linear_args import add_linear_args, linear_kwargs
+
+ORDER = 41
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bode", help="Bode data and figures: Mk->dphi, Mk->n2, Mk->a, Mr->dphi; resonance peaks")
+    add_scenario_arg(p)
+    p.add_argument("--gear", type=int, default=None, help="gear (1-based; default the scenario's)")
+    add_linear_args(p)
+    p.add_argument("--points", type=int, default=2000, help="frequency points (default 2000)")
+    p.add_argument("--f-min", type=positive_float("--f-min"), default=None, metavar="HZ",
+                   help="lowest frequency, Hz (default 1/100 of the first mode)")
+    p.add_argument("--f-max", type=positive_float("--f-max"), default=None, metavar="HZ",
+                   help="highest frequency, Hz (default 10 x the highest mode)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    sc = load_scenario(args)
+    if args.points < 10:
+        raise bad_cli("--points", f"need at least 10 frequency points, got {args.points}")
+    lm = linear_model(sc, args.gear, **linear_kwargs(args, sc))
+    progress(args, f"frequency response of {sc.name}, {args.clutch} drive, gear {lm.gear}")
+    modes = modal_analysis(lm)
+    el = [m for m in modes if not m["rigid_body"]]
+    omega = frequency_grid([m["freq_hz"] for m in el], [m["damping_ratio"] for m in el], args.points,
+                           args.f_min, args.f_max)
+    data = frequency_response_data(lm, omega, BODE_PAIRS)
+    peaks = resonance_peaks(lm, data, modes)
+    from ..report.figures import save
+    from ..report.linear_figures import bode_figure
+
+    with staged_output(args.out) as st:
+        st.write_text("frequency_response.csv", csv_text(frequency_response_columns(data)))
+        keys = ("input", "output", "f_hz", "gain", "mag_db", "mode")
+        st.write_text("resonance_peaks.csv", csv_text({k: [p[k] if p[k] is not None else "" for p in peaks]
+                                                       for k in keys}))
+        st.write_json("resonance_peaks.json", {"gear": lm.gear, "i_t": sc.i_t(lm.gear), "peaks": peaks,
+                                               "modes": modes, "operating_point": lm.op.to_dict(),
+                                               "provenance": provenance(sc)})
+        for pr in BODE_PAIRS:
+            save(bode_figure([lm], pr, omega, peaks=peaks,
+                             title=f"{sc.name}, gear {lm.gear}: {pr[0]} -> {pr[1]}"),
+                 st.path(f"bode_{pr[0]}_{pr[1]}"))
+    for p in peaks:
+        progress(args, f"peak {p['input']} -> {p['output']}: {p['f_hz']:.3f} Hz, {p['mag_db']:.2f} dB")
+    progress(args, f"wrote {args.out}/frequency_response.csv, resonance_peaks.csv/json, bode_*.png")
+    return 0

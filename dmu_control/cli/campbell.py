@@ -1,0 +1,65 @@
+"""``dmu-control campbell SCENARIO --out DIR``: Campbell diagram and critical speeds."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..campbell import campbell, critical_speed_columns, excitation_orders
+from ..linear import linear_models, modal_table
+from ..output import csv_text, staged_output
+from ..provenance import provenance
+from ._common import add_scenario_arg, bad_cli, load_scenario, positive_float, progress
+from ._linear_args import add_linear_args, linear_kwargs
+
+ORDER = 42
+
+
+def _orders(text: str) -> list[float]:
+    try:
+        qs = [float(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--orders must be comma-separated numbers, got {text!r}") from None
+    if not qs or any(not q > 0 for q in qs):
+        raise argparse.ArgumentTypeError(f"--orders must be positive numbers, got {text!r}")
+    return qs
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("campbell", help="Campbell diagram: engine orders vs eigenfrequencies of every gear")
+    add_scenario_arg(p)
+    add_linear_args(p)
+    p.add_argument("--cylinders", type=int, default=None, help="cylinder count, four-stroke (default the scenario's)")
+    p.add_argument("--orders", type=_orders, default=None, metavar="Q1,Q2,...",
+                   help="excitation orders (default 0.5, 1, ... up to the main firing order z/2)")
+    p.add_argument("--max-order", type=positive_float("--max-order"), default=None, metavar="Q",
+                   help="highest order of the default series (default z/2)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    sc = load_scenario(args)
+    z = sc.engine.cylinders if args.cylinders is None else args.cylinders
+    if z < 1:
+        raise bad_cli("--cylinders", f"need at least one cylinder, got {z}")
+    orders = args.orders or excitation_orders(z, args.max_order)
+    kw = linear_kwargs(args, sc)
+    progress(args, f"Campbell diagram of {sc.name}, {args.clutch} drive, all gears, orders {orders}")
+    table = modal_table(sc, models=linear_models(sc, None, **kw), variant=args.clutch, slopes=kw["slopes"])
+    data = campbell(sc, table, orders, cylinders=z)
+    from ..report.figures import save
+    from ..report.linear_figures import campbell_figure
+
+    with staged_output(args.out) as st:
+        st.write_text("critical_speeds.csv", csv_text(critical_speed_columns(data)))
+        st.write_json("campbell.json", {**data, "provenance": provenance(sc)})
+        save(campbell_figure(data, f"{sc.name}: Campbell diagram ({z} cylinders, {args.clutch} drive)"),
+             st.path("campbell"))
+    for c in data["critical"]:
+        progress(args, f"critical: gear {c['gear']} mode {c['mode']} ({c['freq_hz']:.2f} Hz), order {c['order']:g}"
+                 f" at {c['critical_speed_rpm']:.0f} rpm")
+    progress(args, f"wrote {args.out}/critical_speeds.csv, campbell.json, campbell.png "
+             f"({len(data['critical'])} critical speeds in {data['speed_range_rpm'][0]:.0f}.."
+             f"{data['speed_range_rpm'][1]:.0f} rpm)")
+    return 0
