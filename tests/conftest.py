@@ -19,10 +19,13 @@ import pytest
 matplotlib.use("Agg")
 
 from dmu_control.chain import Chain  # noqa: E402
-from dmu_control.scenario import Scenario, load, resolve  # noqa: E402
+from dmu_control.scenario import Scenario, load, resolve, shipped_scenarios  # noqa: E402
 from dmu_control.simulate import OUTPUT_KEYS  # noqa: E402
 
-SHIPPED = ("paper_dmmu", "railcar_laden", "railcar_empty")
+#: The scenarios the issue requires; every shipped one is tested (``SHIPPED``).
+REQUIRED = ("paper_dmmu", "railcar_laden", "railcar_empty")
+SHIPPED = tuple(p.stem for p in shipped_scenarios())
+assert set(REQUIRED) <= set(SHIPPED), SHIPPED
 
 
 @functools.lru_cache(maxsize=None)

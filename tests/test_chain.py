@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from dmu_control.chain import BACKWARD, CASADI, FORWARD, NUMPY, STUCK, ChainBuilder, Table1D
-from dmu_control.errors import ModelError
+from dmu_control.errors import ModelError, ScenarioError
 from dmu_control.powertrain import VARIANTS, build_drive
 from dmu_control.simulate import Simulator
 
@@ -38,6 +38,8 @@ def _paper_matrices(sc, gear):
 
 def _eq7_cases():
     for name in SHIPPED:
+        if shipped(name).coupling is None:
+            continue
         for g in range(1, len(shipped(name).gearbox.ratios) + 1):
             yield name, g
 
@@ -68,7 +70,7 @@ def test_eq7_matrices_from_casadi_jacobians(name, gear):
     np.testing.assert_array_equal(np.array(f(xs, np.zeros(2))[3]).ravel(), xs[2:4])
 
 
-@pytest.mark.parametrize("name", SHIPPED)
+@pytest.mark.parametrize("name", [n for n in SHIPPED if shipped(n).coupling is not None])
 def test_eq7_matrices_from_numpy_unit_perturbations(name):
     sc = shipped(name)
     for gear in range(1, len(sc.gearbox.ratios) + 1):
@@ -111,7 +113,10 @@ def _random_state(ch, rng, sc):
 @pytest.mark.parametrize("name,variant", list(_drive_cases()))
 def test_numpy_and_casadi_agree(name, variant):
     sc = shipped(name)
-    drive = build_drive(sc, variant)
+    try:
+        drive = build_drive(sc, variant)
+    except ScenarioError:
+        pytest.skip(f"{name} has no {variant} drive")
     ch = drive.chain
     rng = np.random.default_rng(7)
     t = ca.SX.sym("t")

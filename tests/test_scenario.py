@@ -12,7 +12,7 @@ import dataclasses
 import math
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from dmu_control.errors import ModelError, ScenarioError
@@ -328,7 +328,9 @@ def test_fuzzed_scenarios_raise_only_scenario_errors(name, mutations):
     except ScenarioError as exc:
         assert str(exc).startswith("fuzz.toml: ")
         assert "\n" not in str(exc)
+        event("rejected")
         return
+    event("accepted")
     # accepted: every drive it supports must build (what the loader lets through is usable)
     for v in VARIANTS:
         try:

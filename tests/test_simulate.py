@@ -17,7 +17,7 @@ from dmu_control.powertrain import VARIANTS, build_drive
 from dmu_control.simulate import Simulator
 from dmu_control.units import RPM
 
-from conftest import SHIPPED, shipped
+from conftest import REQUIRED, SHIPPED, shipped
 
 
 @functools.lru_cache(maxsize=None)
@@ -42,8 +42,9 @@ def _cases():
 CASES = list(_cases())
 
 
-def test_every_shipped_scenario_has_all_three_variants():
-    assert len(CASES) == 3 * len(SHIPPED)
+def test_the_required_scenarios_have_all_three_variants():
+    for name in REQUIRED:
+        assert [v for n, v in CASES if n == name] == list(VARIANTS)
 
 
 @pytest.mark.parametrize("name,variant", CASES)

@@ -1,0 +1,169 @@
+"""The drives built from a scenario: reduced inertias, element laws, outputs."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from dmu_control.chain import BACKWARD, FORWARD, NUMPY, STUCK
+from dmu_control.errors import ScenarioError
+from dmu_control.powertrain import VARIANTS, build_drive, default_schedule
+from dmu_control.resistance import G
+from dmu_control.schedule import PressureSchedule
+
+from conftest import REQUIRED, shipped
+
+
+@pytest.mark.parametrize("name", REQUIRED)
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_clutch_output_cluster_has_the_reduced_inertia_eq2(name, variant):
+    sc = shipped(name)
+    for gear in range(1, len(sc.gearbox.ratios) + 1):
+        d = build_drive(sc, variant, gear=gear)
+        ch = d.chain
+        i_t = sc.gearbox.ratios[gear - 1] * sc.gearbox.final_drive
+        J2 = sc.gearbox.input_inertia + (sc.vehicle.wheelset_inertia + sc.vehicle.mass * sc.vehicle.wheel_radius**2) / i_t**2
+        assert d.i_t == pytest.approx(i_t, rel=1e-15)
+        assert d.J2 == pytest.approx(J2, rel=1e-14)
+        c2 = ch.cluster_of[ch.inertia_index("gearbox_in")]
+        assert ch.cluster_mass[c2] == pytest.approx(J2, rel=1e-14)
+        c1 = ch.cluster_of[ch.inertia_index("engine")]
+        assert ch.cluster_mass[c1] == pytest.approx(sc.engine.inertia, rel=1e-15)
+        assert c1 != c2
+        assert ch.ratio_of[ch.inertia_index("vehicle")] == pytest.approx(1.0 / i_t)
+
+
+def test_lamellar_drive_topology():
+    sc = shipped("railcar_laden")
+    d = build_drive(sc, "lamellar")
+    ch = d.chain
+    assert [c.name for c in ch.clutches] == ["clutch", "rolling"]
+    assert ch.n_clusters == 3  # engine, drum (behind the coupling), gearbox_in + wheelset + vehicle
+    assert d.names["clutch_in"] == "drum"
+    assert ch.cluster_mass[ch.cluster_of[ch.inertia_index("drum")]] == sc.coupling.drum_inertia
+    assert [a.name for a in ch.aux] == ["p_clutch", "gov_int"]
+    # the engine starts at launch speed, the car at rest
+    x0 = ch.x0()
+    assert x0[ch.state_names.index("omega:engine")] == pytest.approx(sc.engine.initial_speed)
+    assert x0[ch.state_names.index("omega:gearbox_in")] == 0.0
+
+
+def _state(ch, **kw):
+    x = np.zeros(ch.nx)
+    for k, v in kw.items():
+        x[ch.state_names.index(k.replace("__", ":"))] = v
+    return x
+
+
+def test_friction_clutch_law():
+    """Sliding: sign * mu(|slip|) * n R_c * S * (p - p_kiss); static: peak * f * n R_c * S * (p - p_kiss)."""
+    sc = shipped("railcar_laden")
+    cl = sc.clutch
+    d = build_drive(sc, "lamellar")
+    ch = d.chain
+    mu = np.interp(12.0, cl.mu_slip_speed, np.array(cl.mu_factor) * cl.friction_coefficient)
+    for p in (0.5e5, 1.0e5, 6e5):
+        Fn = cl.piston_area * max(p - cl.kiss_pressure, 0.0)
+        for mode in (BACKWARD, FORWARD):  # a mode's slip has the mode's sign
+            x = _state(ch, omega__drum=100.0, omega__gearbox_in=100.0 - mode * 12.0, z__p_clutch=p)
+            ev = ch.evaluate(NUMPY, 0.0, list(x), d.inputs(NUMPY, 0.0), [mode, FORWARD])
+            assert float(ev["torque"]["clutch"]) == pytest.approx(mode * mu * cl.surfaces * cl.mean_radius * Fn,
+                                                                  rel=1e-12, abs=1e-12)
+        cap = float(ev["cap"]["clutch"])
+        assert cap == pytest.approx(cl.static_factor * cl.friction_coefficient * cl.surfaces * cl.mean_radius * Fn,
+                                    rel=1e-12, abs=1e-12)
+        out = d.outputs(NUMPY, ev)
+        assert float(out["slip"]) == pytest.approx(12.0)
+        assert float(out["P_slip"]) == pytest.approx(float(out["Mc"]) * 12.0)
+        assert float(out["p"]) == p
+
+
+def test_paper_lamellar_clutch_is_eq10_as_printed():
+    sc = shipped("paper_dmmu")
+    cl = sc.clutch
+    d = build_drive(sc, "lamellar-paper")
+    ch = d.chain
+    x = _state(ch, omega__engine=10.0, omega__gearbox_in=20.0)  # no sign, no stick phase: same torque
+    for t in (0.0, 1.0, 3.0):
+        u = d.inputs(NUMPY, t)
+        ev = ch.evaluate(NUMPY, t, list(x), u, [FORWARD] * len(ch.clutches))
+        assert float(ev["torque"]["clutch"]) == pytest.approx(
+            cl.piston_area * float(u["p_cmd"]) * cl.friction_coefficient * cl.surfaces * cl.mean_radius, rel=1e-12)
+    # and the spring k stays in the model (eq. 9/10 keep it)
+    assert [s.name for s in ch.springs if s.role == "coupling"] == ["coupling"]
+
+
+def test_outputs_definitions():
+    sc = shipped("railcar_laden")
+    d = build_drive(sc, "flexible")
+    ch = d.chain
+    w1, w2, ph1, ph2 = 90.0, 70.0, 1.3, 1.25
+    x = _state(ch, omega__engine=w1, omega__gearbox_in=w2, phi__engine=ph1, phi__gearbox_in=ph2)
+    ev = ch.evaluate(NUMPY, 0.0, list(x), {"Mk": 11.0, "Mr": 7.0}, [FORWARD])
+    y = d.outputs(NUMPY, ev)
+    R, i_t = sc.vehicle.wheel_radius, d.i_t
+    assert float(y["n1"]) == w1 and float(y["n2"]) == w2
+    assert float(y["v"]) == pytest.approx(R * w2 / i_t, rel=1e-14)  # eq. 3 corrected: v = R phi2' / i_t
+    assert float(y["dphi"]) == pytest.approx(ph1 - ph2, rel=1e-14)
+    assert float(y["Mpr"]) == pytest.approx(sc.engine.damping * w1 + sc.gearbox.damping * w2, rel=1e-14)
+    assert float(y["Mt"]) == pytest.approx(float(y["Mr"]) + float(y["Mpr"]), rel=1e-14)
+    assert float(y["Mc"]) == pytest.approx(sc.coupling.stiffness * (ph1 - ph2) + sc.coupling.damping * (w1 - w2))
+    v = R * w2 / i_t
+    veh = sc.vehicle
+    F = veh.davis_a + veh.davis_b * v + veh.davis_c * v * v + veh.mass * G * np.sin(np.arctan(veh.grade))
+    # running resistance reflected to the clutch output shaft, plus the input Mr
+    assert float(y["Mr"]) == pytest.approx(F * R / i_t + 7.0, rel=1e-12)
+    assert float(y["a"]) == pytest.approx(R * float(ev["alpha"]["vehicle"]), rel=1e-14)
+    # the engine torque output includes the additive input Mk
+    ev0 = ch.evaluate(NUMPY, 0.0, list(x), {"Mr": 7.0}, [FORWARD])
+    assert float(y["Mk"]) == pytest.approx(float(d.outputs(NUMPY, ev0)["Mk"]) + 11.0, rel=1e-12)
+
+
+def test_rolling_resistance_holds_a_car_at_rest():
+    """Davis A acts as static friction: it never pushes a standing car backwards."""
+    sc = shipped("railcar_laden")
+    d = build_drive(sc, "flexible", engine_model=False)
+    ch = d.chain
+    ev = ch.evaluate(NUMPY, 0.0, list(np.zeros(ch.nx)), {}, [STUCK])
+    assert float(ev["alpha"]["vehicle"]) == 0.0
+    assert abs(float(ev["lam"]["rolling"])) <= float(ev["cap"]["rolling"])
+
+
+def test_grade_pulls_the_car_back():
+    sc = shipped("railcar_laden")
+    up = dataclasses.replace(sc, vehicle=dataclasses.replace(sc.vehicle, grade=0.02, davis_a=0.0))
+    d = build_drive(up, "flexible", engine_model=False)
+    ev = d.chain.evaluate(NUMPY, 0.0, list(np.zeros(d.chain.nx)), {}, [])
+    F = float(d.outputs(NUMPY, ev)["Mr"]) * d.i_t / up.vehicle.wheel_radius
+    assert F == pytest.approx(up.vehicle.mass * G * 0.02 / np.sqrt(1 + 0.02**2), rel=1e-12)
+
+
+def test_schedule_drives_the_pressure_command():
+    sc = shipped("railcar_laden")
+    s = PressureSchedule((0.0, 1.0), (2e5, 8e5))
+    d = build_drive(sc, "lamellar", schedule=s)
+    assert float(d.inputs(NUMPY, 0.5)["p_cmd"]) == pytest.approx(5e5)
+    assert default_schedule(sc).p_pa == sc.pressure.p
+    assert build_drive(sc, "flexible").inputs(NUMPY, 1.0) == {}
+
+
+def test_variant_errors():
+    sc = shipped("railcar_laden")
+    with pytest.raises(ScenarioError, match="unknown clutch variant"):
+        build_drive(sc, "hydraulic")
+    with pytest.raises(ScenarioError, match="gearbox.gear"):
+        build_drive(sc, "lamellar", gear=7)
+    no_cl = dataclasses.replace(sc, clutch=None, pressure=None)
+    for v in ("lamellar", "lamellar-paper"):
+        with pytest.raises(ScenarioError, match="clutch"):
+            build_drive(no_cl, v)
+    no_cp = dataclasses.replace(sc, coupling=None)
+    for v in ("flexible", "lamellar-paper"):
+        with pytest.raises(ScenarioError, match="coupling"):
+            build_drive(no_cp, v)
+    # the physical lamellar drive works without a coupling (clutch on the engine directly)
+    d = build_drive(no_cp, "lamellar")
+    assert d.names["clutch_in"] == "engine"
+    assert d.chain.n_clusters == 2

@@ -1,0 +1,97 @@
+"""Pressure schedules: piecewise-linear tables and their t_s,p_bar CSV files."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from dmu_control.chain import CASADI, NUMPY
+from dmu_control.errors import InputError
+from dmu_control.schedule import PressureSchedule, read_csv, to_csv_text
+from dmu_control.units import BAR
+
+
+def test_schedule_is_piecewise_linear_and_held_outside():
+    s = PressureSchedule((0.0, 1.0, 3.0), (1e5, 5e5, 9e5))
+    assert float(s(NUMPY, 0.5)) == pytest.approx(3e5)
+    assert float(s(NUMPY, 2.0)) == pytest.approx(7e5)
+    assert float(s(NUMPY, -1.0)) == pytest.approx(1e5)
+    assert float(s(NUMPY, 10.0)) == pytest.approx(9e5)
+    # a dead time shifts the command
+    assert float(s(NUMPY, 1.5, 0.5)) == pytest.approx(5e5)
+    np.testing.assert_allclose(s.sample(np.array([0.5, 2.0]), 0.0), [3e5, 7e5])
+
+
+def test_schedule_same_on_both_backends():
+    s = PressureSchedule((0.0, 0.2, 0.200001, 2.0, 5.0), (0.0, 0.0, 1e5, 6e5, 6e5))
+    t = ca.SX.sym("t")
+    f = ca.Function("p", [t], [s(CASADI, t)])
+    q = np.linspace(-1.0, 6.0, 301)
+    sym = np.array(f(q[None, :])).ravel()
+    np.testing.assert_allclose(sym, s(NUMPY, q), rtol=1e-14, atol=1e-9)
+    # the ramp-sum form loses a few digits to the steep fill step (1e11 Pa/s): still far below 1 Pa
+    np.testing.assert_allclose(sym, s.sample(q), rtol=1e-9, atol=1e-3)
+
+
+def test_ramp():
+    r = PressureSchedule.ramp(0.5, 1e5, 2e5, 9e5)
+    assert float(r(NUMPY, 0.25)) == 0.0
+    assert float(r(NUMPY, 0.5 + 2e-6)) == pytest.approx(1e5, rel=1e-3)
+    assert float(r(NUMPY, 2.5)) == pytest.approx(5e5, rel=1e-5)
+    assert float(r(NUMPY, 100.0)) == pytest.approx(9e5)
+    r0 = PressureSchedule.ramp(0.0, 1e5, 1e5, 3e5)
+    assert r0.t_s == (0.0, 2.0) and r0.p_pa == (1e5, 3e5)
+
+
+def test_non_monotonic_schedule_rejected():
+    with pytest.raises(ValueError):
+        PressureSchedule((0.0, 1.0, 1.0), (0.0, 1.0, 2.0))
+
+
+def test_csv_round_trip(tmp_path):
+    s = PressureSchedule((0.0, 0.123456789, 2.5), (0.0, 1.5e5, 16e5))
+    f = tmp_path / "s.csv"
+    f.write_text(to_csv_text(s))
+    assert f.read_text().splitlines()[0] == "t_s,p_bar"
+    back = read_csv(f, p_max=16e5)
+    assert back.t_s == pytest.approx(s.t_s, rel=1e-9)
+    assert back.p_pa == pytest.approx(s.p_pa, rel=1e-9)
+
+
+def test_csv_tolerates_comments_blank_lines_extra_columns_and_column_order(tmp_path):
+    f = tmp_path / "s.csv"
+    f.write_text("# commanded pressure\n\np_bar,note,t_s\n1.0,fill,0\n\n5.0,ramp,2\n")
+    s = read_csv(f)
+    assert s.t_s == (0.0, 2.0)
+    assert s.p_pa == (1.0 * BAR, 5.0 * BAR)
+
+
+@pytest.mark.parametrize("text,key,match", [
+    ("t,p_bar\n0,1\n", "line 1", "t_s"),
+    ("t_s,p_bar\n0,1\n1,x\n", "line 3", "not a number"),
+    ("t_s,p_bar\n0,1\n1,2,3\n", "line 3", "fields"),
+    ("t_s,p_bar\n0,1\n1,2\n0.5,3\n", "line 4", "strictly increasing"),
+    ("t_s,p_bar\n0,1\nnan,2\n", "line 3", "finite"),
+    ("t_s,p_bar\n0,-1\n", "line 2", "negative"),
+    ("t_s,p_bar\n0,1\n1,17\n", "line 3", "p_max"),
+    ("", None, "empty"),
+    ("t_s,p_bar\n", None, "no data"),
+])
+def test_bad_csv_names_file_line_and_reason(tmp_path, text, key, match):
+    f = tmp_path / "bad.csv"
+    f.write_text(text)
+    with pytest.raises(InputError, match=match) as ei:
+        read_csv(f, p_max=16e5)
+    assert ei.value.source == str(f)
+    assert ei.value.key == key
+    assert "\n" not in str(ei.value)
+
+
+def test_missing_and_binary_files(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        read_csv(tmp_path / "nope.csv")
+    b = tmp_path / "bin.csv"
+    b.write_bytes(b"\xff\xfe\x00\x81garbage")
+    with pytest.raises(InputError, match="cannot read"):
+        read_csv(b)
