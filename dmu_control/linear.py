@@ -555,8 +555,11 @@ def linearize(
     M = N.T @ np.diag(chain.cluster_mass) @ N
     K = -M @ A_vp
     Dm = -M @ A_vv
-    if not np.all(np.isfinite(M)) or np.linalg.cond(M) > 1e14:
-        raise ModelError("singular mass matrix: the linear model has an inertia-free coordinate")
+    md = np.diag(M)
+    if not np.all(np.isfinite(M)) or md.min() <= 1e-14 * md.max():
+        k = int(np.argmin(md))
+        raise ModelError(f"singular mass matrix: coordinate {groups[k]!r} has {md[k]:.3g} kg m^2 against "
+                         f"{md.max():.3g} kg m^2 (ratio below 1e-14; an inertia is zero or missing)")
     K = 0.5 * (K + K.T)
     if drive is not None:
         C_p, C_v, C_z, Dmat = Cx[:, s_phi] @ N, Cx[:, s_om] @ N, Cx[:, s_z], Du[:, iu]
