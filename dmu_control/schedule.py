@@ -67,7 +67,7 @@ def read_csv(path: str | Path, p_max: float | None = None) -> PressureSchedule:
     """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # -sig: spreadsheet exports start with a BOM
     except FileNotFoundError:
         raise InputError(str(p), None, "file not found") from None
     except (OSError, UnicodeDecodeError) as exc:

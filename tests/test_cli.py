@@ -241,3 +241,15 @@ def test_variant_the_scenario_cannot_build_is_one_line_exit_2(tmp_path, capsys):
     out = _prepopulated(tmp_path)
     _assert_rejected(capsys, ["simulate", str(f), "--clutch", "flexible", "--out", str(out)], out,
                      where=str(f), key="coupling", reasons=["needs a [coupling] section"])
+
+
+def test_out_that_is_a_file_is_one_line_exit_2(tmp_path, capsys):
+    f = tmp_path / "results"
+    f.write_text("not a folder")
+    assert main(["simulate", "railcar_laden", "--t-end", "0.5", "--out", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "--out" in err and "not a folder" in err
+    assert f.read_text() == "not a folder"
+    assert main(["simulate", "railcar_laden", "--t-end", "0.5", "--out", str(f / "sub")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "not a folder" in err

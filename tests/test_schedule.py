@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dmu_control.chain import CASADI, NUMPY
 from dmu_control.errors import InputError
@@ -95,3 +99,33 @@ def test_missing_and_binary_files(tmp_path):
     b.write_bytes(b"\xff\xfe\x00\x81garbage")
     with pytest.raises(InputError, match="cannot read"):
         read_csv(b)
+
+
+def test_csv_with_byte_order_mark(tmp_path):
+    """Spreadsheet programs write a UTF-8 BOM before the header."""
+    f = tmp_path / "excel.csv"
+    f.write_bytes("t_s,p_bar\r\n0,1\r\n2,5\r\n".encode("utf-8-sig"))
+    s = read_csv(f)
+    assert s.t_s == (0.0, 2.0) and s.p_pa == (1e5, 5e5)
+
+
+_cell = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers(-5, 50).map(str),
+                  st.text(alphabet="0123456789.-e ,x\"\x00\t", max_size=6), st.just(""))
+_row = st.lists(_cell, min_size=0, max_size=4).map(",".join)
+_header = st.sampled_from(["t_s,p_bar", "p_bar,t_s", "t_s", "t_s,p_bar,x", "time,p", "", "t_s;p_bar"])
+
+
+@settings(max_examples=300, deadline=None)
+@given(_header, st.lists(_row, max_size=6), st.sampled_from(["\n", "\r\n"]))
+def test_fuzzed_csv_raises_only_input_error(tmp_path_factory, header, rows, nl):
+    f = tmp_path_factory.mktemp("csv") / "s.csv"
+    f.write_text(nl.join([header, *rows]) + nl, encoding="utf-8")
+    try:
+        s = read_csv(f, p_max=16e5)
+    except InputError as exc:
+        assert str(exc).startswith(str(f))
+        assert "\n" not in str(exc)
+        return
+    assert all(math.isfinite(v) for v in (*s.t_s, *s.p_pa))
+    assert all(b > a for a, b in zip(s.t_s, s.t_s[1:]))
+    assert all(0 <= p <= 16e5 * (1 + 1e-9) for p in s.p_pa)

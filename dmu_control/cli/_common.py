@@ -67,3 +67,17 @@ def progress(args: Any, msg: str) -> None:
 
 def bad_cli(key: str, reason: str) -> InputError:
     return InputError("command line", key, reason)
+
+
+def check_out_dir(path: str) -> None:
+    """Reject an ``--out`` that cannot become a folder, before any work is done."""
+    from pathlib import Path
+
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise bad_cli("--out", f"{path} exists and is not a folder")
+    for parent in p.resolve().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise bad_cli("--out", f"{parent} is not a folder")
+            break

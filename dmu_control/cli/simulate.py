@@ -11,7 +11,7 @@ from ..powertrain import VARIANTS, build_drive
 from ..provenance import provenance
 from ..schedule import read_csv
 from ..simulate import Simulator
-from ._common import add_scenario_arg, load_scenario, positive_float, progress
+from ._common import add_scenario_arg, check_out_dir, load_scenario, positive_float, progress
 
 ORDER = 20
 
@@ -31,6 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_out_dir(args.out)
     sc = load_scenario(args)
     schedule = None
     if args.pressure:
