@@ -1,0 +1,93 @@
+"""``dmu-control robustness SCENARIO [--schedule FILE.csv] [--samples N] [--seed S] --out DIR``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from ._common import add_scenario_arg, load_scenario, progress
+
+ORDER = 70
+
+
+def _count(name: str, minimum: int):
+    def conv(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if n < minimum:
+            raise argparse.ArgumentTypeError(f"{name} must be >= {minimum}, got {n}")
+        return n
+
+    return conv
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("robustness", help="uncertainty study, open vs closed loop: samples.csv, summary.json, "
+                                          "figures")
+    add_scenario_arg(p)
+    p.add_argument("--schedule", metavar="FILE.csv", default=None,
+                   help="pressure schedule t_s,p_bar (default: the scenario's optimum, else its [pressure])")
+    p.add_argument("--samples", type=_count("--samples", 1), default=200, help="number of samples (default 200)")
+    p.add_argument("--seed", type=_count("--seed", 0), default=0, help="random seed (default 0)")
+    p.add_argument("--workers", type=_count("--workers", 1), default=None,
+                   help="local worker processes (default: the number of CPUs)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..output import csv_text, staged_output
+    from ..provenance import provenance
+    from ..report.robustness_figures import distribution_figure, scatter_figure
+    from ..robustness import (Criteria, Uncertainty, draw_samples, evaluate_samples, resolve_schedule,
+                              sample_columns, setup_study, summarize)
+    from ..schedule import to_csv_text
+    from ..study import ProgressBar
+
+    sc = load_scenario(args)
+    progress(args, f"robustness of {sc.name}: {args.samples} samples, seed {args.seed}")
+    schedule, source = resolve_schedule(sc, args.schedule)
+    progress(args, f"schedule: {source}")
+    spec, crit = Uncertainty(), Criteria()
+    setup = setup_study(sc, schedule, criteria=crit)
+    samples = draw_samples(sc, args.samples, args.seed, spec)
+    bar = ProgressBar(len(samples), "samples", quiet=args.quiet)
+    rows = evaluate_samples(setup, samples, workers=args.workers or os.cpu_count() or 1, progress=bar)
+    summary = summarize(rows)
+    cols = sample_columns()
+    import dataclasses
+
+    summary.update({
+        "scenario": sc.name,
+        "seed": args.seed,
+        "schedule_source": source,
+        "uncertainty": dataclasses.asdict(spec),
+        "criteria": {"t_max_s": crit.t_max_of(sc), "window_after_lockup_s": crit.window,
+                     "jerk_fail_m_s3": crit.jerk_fail_factor * sc.comfort.jerk_limit,
+                     "comfort_jerk_limit_m_s3": sc.comfort.jerk_limit,
+                     "stall_speed_rpm": sc.engine.stall_speed * 30 / 3.141592653589793,
+                     "max_temperature_rise_K": sc.clutch.max_temperature_rise if sc.clutch else None,
+                     "max_slip_energy_J": sc.clutch.max_slip_energy if sc.clutch else None},
+        "controller": {**dataclasses.asdict(setup.design),
+                       "profile": dataclasses.asdict(make_profile(setup))},
+        "provenance": provenance(sc),
+    })
+    with staged_output(args.out) as st:
+        st.write_text("samples.csv", csv_text({c: ["" if r[c] is None else r[c] for r in rows] for c in cols}))
+        st.write_json("summary.json", summary)
+        st.write_text("schedule.csv", to_csv_text(schedule))
+        distribution_figure(rows, st.path("distributions"), sc)
+        scatter_figure(rows, st.path("lockup_vs_mass"))
+    c = summary.get("comparison", {})
+    progress(args, f"wrote {args.out}/samples.csv, summary.json, distributions.png; failure rate open "
+             f"{c.get('failure_rate_open', float('nan')):.0%}, closed {c.get('failure_rate_closed', float('nan')):.0%}")
+    return 0
+
+
+def make_profile(setup):  # noqa: ANN001, ANN201 - small helper for summary.json
+    from ..control_loop import make_controller
+
+    return make_controller(setup.scenario, setup.schedule, setup.design, setup.feedforward).profile

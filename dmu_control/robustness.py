@@ -1,0 +1,313 @@
+"""Uncertainty studies: a pressure schedule (open loop) and the slip controller (closed loop) over a fleet.
+
+Sampled parameters (one row of ``samples.csv`` each), uniform unless noted:
+
+========================  ===========================================  ==========================
+column                    what                                         default range
+========================  ===========================================  ==========================
+``mass_kg``               vehicle mass (Davis A and adhesion mass      0.833 .. 1.167 x nominal
+                          scale with it)                               (40 .. 56 t for 48 t)
+``mu_factor``             friction coefficient factor                  0.75 .. 1.25
+``mu_slope_factor``       factor on the mu(slip) table's rise           0 .. 1.5
+``engine_torque_factor``  factor on the full-load torque curve         0.9 .. 1.1
+``lag_factor``            hydraulic time constant factor (log-uniform) 0.5 .. 2
+``grade``                 track grade, rise/run (uphill positive)      0 .. 0.01
+========================  ===========================================  ==========================
+
+Draws come from ``numpy.random.default_rng(seed)`` as one ``(N, 6)`` block of
+uniforms, row by row, so sample ``i`` is the same whatever ``N`` is and the
+same seed gives a byte-identical ``samples.csv``.
+
+Each sample is simulated twice on the same compiled plant: *open loop* (the
+schedule, sampled and held by the 10 ms ECU) and *closed loop*
+(:class:`~dmu_control.control_loop.SlipController`, whose feedforward is
+learned once on the nominal scenario).  Failure criteria per run:
+
+* ``no_lockup``: the clutch has not locked by ``t_max`` (default
+  ``simulation.t_end - 0.5 s``);
+* ``stall``: the engine speed fell below ``engine.stall_speed``;
+* ``jerk``: the peak |jerk| during the engagement (t = 0 to lock-up +
+  ``window`` s, default 0.25 s, which covers the lock-up transient of the
+  coupling mode) exceeds ``jerk_fail`` (default 3 x ``comfort.jerk_limit``:
+  a lurch, not a comfort shortfall -- the comfort limit itself is reported as
+  ``comfort_jerk_exceeded``);
+* ``thermal``: the clutch temperature rise exceeds
+  ``clutch.max_temperature_rise`` or the slip energy ``clutch.max_slip_energy``.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .control_loop import (ControllerDesign, SchedulePlayer, closed_loop_simulator, learn_feedforward,
+                           make_controller, run_closed_loop)
+from .metrics import compute_metrics
+from .powertrain import default_schedule
+from .scenario import Scenario
+from .schedule import PressureSchedule
+from .simulate import SimulationResult
+from .units import RPM
+
+#: Columns of the sampled parameters in ``samples.csv`` (in order).
+PARAM_COLUMNS: tuple[str, ...] = ("mass_kg", "mu_factor", "mu_slope_factor", "engine_torque_factor",
+                                  "lag_factor", "grade")
+#: Per-loop metric columns (prefixed ``open_`` / ``closed_`` in ``samples.csv``).
+METRIC_COLUMNS: tuple[str, ...] = ("lockup_time_s", "peak_abs_jerk_m_s3", "peak_abs_accel_m_s2",
+                                   "min_engine_speed_rpm", "slip_energy_J", "clutch_temperature_rise_K",
+                                   "failed", "failure")
+#: Failure criteria, in the order they are listed in a ``failure`` cell.
+FAILURES: tuple[str, ...] = ("no_lockup", "stall", "jerk", "thermal")
+LOOPS: tuple[str, ...] = ("open", "closed")
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Ranges of the sampled parameters (see the module docstring)."""
+
+    mass_factor: tuple[float, float] = (40.0 / 48.0, 56.0 / 48.0)
+    mu_factor: tuple[float, float] = (0.75, 1.25)
+    mu_slope_factor: tuple[float, float] = (0.0, 1.5)
+    engine_torque_factor: tuple[float, float] = (0.9, 1.1)
+    lag_factor: tuple[float, float] = (0.5, 2.0)
+    grade: tuple[float, float] = (0.0, 0.01)
+
+
+@dataclass(frozen=True)
+class Criteria:
+    """Failure criteria; ``None`` fields take their scenario-derived defaults."""
+
+    t_max: float | None = None
+    window: float = 0.25
+    jerk_fail_factor: float = 3.0
+
+    def t_max_of(self, sc: Scenario) -> float:
+        return self.t_max if self.t_max is not None else max(sc.simulation.t_end - 0.5, 0.5 * sc.simulation.t_end)
+
+
+def draw_samples(sc: Scenario, n: int, seed: int, spec: Uncertainty = Uncertainty()) -> list[dict[str, float]]:
+    """``n`` parameter samples (dicts keyed by :data:`PARAM_COLUMNS`), reproducible by ``seed``."""
+    if n < 0:
+        raise ValueError("the number of samples must be >= 0")
+    u = np.random.default_rng(seed).random((n, len(PARAM_COLUMNS)))
+    m0 = sc.vehicle.mass
+
+    def lin(x: float, r: tuple[float, float]) -> float:
+        return r[0] + (r[1] - r[0]) * x
+
+    out = []
+    for row in u:
+        out.append({
+            "mass_kg": m0 * lin(row[0], spec.mass_factor),
+            "mu_factor": lin(row[1], spec.mu_factor),
+            "mu_slope_factor": lin(row[2], spec.mu_slope_factor),
+            "engine_torque_factor": lin(row[3], spec.engine_torque_factor),
+            "lag_factor": math.exp(lin(row[4], (math.log(spec.lag_factor[0]), math.log(spec.lag_factor[1])))),
+            "grade": lin(row[5], spec.grade),
+        })
+    return out
+
+
+def apply_sample(sc: Scenario, s: dict[str, float]) -> Scenario:
+    """The scenario of one sampled vehicle (the nominal one is not changed)."""
+    v, cl, e, h = sc.vehicle, sc.clutch, sc.engine, sc.hydraulics
+    k = s["mass_kg"] / v.mass
+    v = dc.replace(v, mass=s["mass_kg"], davis_a=v.davis_a * k, adhesion_mass=v.adhesion_mass * k,
+                   grade=s["grade"])
+    if cl is not None:
+        slope = s["mu_slope_factor"]
+        cl = dc.replace(cl, friction_coefficient=cl.friction_coefficient * s["mu_factor"],
+                        mu_factor=tuple(1.0 + (f - 1.0) * slope for f in cl.mu_factor))
+    e = dc.replace(e, full_load_torque=tuple(m * s["engine_torque_factor"] for m in e.full_load_torque))
+    h = dc.replace(h, time_constant=h.time_constant * s["lag_factor"])
+    return dc.replace(sc, vehicle=v, clutch=cl, engine=e, hydraulics=h)
+
+
+def engagement_metrics(res: SimulationResult, sc: Scenario, criteria: Criteria = Criteria()) -> dict[str, Any]:
+    """Metrics of one run and its failures (keys :data:`METRIC_COLUMNS` + ``comfort_jerk_exceeded``).
+
+    ``sc`` supplies the limits (the *sampled* scenario: stall speed and
+    thermal data are the car's own).
+    """
+    m = compute_metrics(res)
+    t_max = criteria.t_max_of(sc)
+    lock = m["lockup_time_s"]
+    if lock is not None and lock > t_max:
+        lock_ok = False
+    else:
+        lock_ok = lock is not None
+    t_win = (lock + criteria.window) if lock is not None else float(res.t[-1])
+    w = res.t <= t_win + 1e-12
+    jerk = float(np.max(np.abs(res.y["jerk"][w])))
+    n_min = float(np.min(res.y["n1"]))
+    fails = []
+    if not lock_ok:
+        fails.append("no_lockup")
+    if n_min < sc.engine.stall_speed:
+        fails.append("stall")
+    if jerk > criteria.jerk_fail_factor * sc.comfort.jerk_limit:
+        fails.append("jerk")
+    cl = sc.clutch
+    temp = m["clutch_temperature_rise_K"]
+    if cl is not None and ((cl.max_temperature_rise > 0 and temp is not None and temp > cl.max_temperature_rise)
+                           or (cl.max_slip_energy > 0 and m["slip_energy_J"] > cl.max_slip_energy)):
+        fails.append("thermal")
+    return {
+        "lockup_time_s": lock,
+        "peak_abs_jerk_m_s3": jerk,
+        "peak_abs_accel_m_s2": float(np.max(np.abs(res.y["a"][w]))),
+        "min_engine_speed_rpm": n_min / RPM,
+        "slip_energy_J": m["slip_energy_J"],
+        "clutch_temperature_rise_K": temp,
+        "failed": bool(fails),
+        "failure": ";".join(fails),
+        "comfort_jerk_exceeded": jerk > sc.comfort.jerk_limit,
+    }
+
+
+@dataclass(frozen=True)
+class StudySetup:
+    """Everything a worker needs to evaluate samples (picklable, built once in the parent)."""
+
+    scenario: Scenario
+    schedule: PressureSchedule
+    feedforward: PressureSchedule
+    design: ControllerDesign = ControllerDesign()
+    criteria: Criteria = Criteria()
+    loops: tuple[str, ...] = LOOPS
+    rtol: float = 1e-7
+
+
+def setup_study(sc: Scenario, schedule: PressureSchedule, *, design: ControllerDesign = ControllerDesign(),
+                criteria: Criteria = Criteria(), loops: Sequence[str] = LOOPS, rtol: float = 1e-7) -> StudySetup:
+    """Learn the feedforward on the nominal scenario (only when the closed loop is evaluated)."""
+    ff = learn_feedforward(sc, schedule, design, rtol=rtol) if "closed" in loops else schedule
+    return StudySetup(sc, schedule, ff, design, criteria, tuple(loops), rtol)
+
+
+def evaluate_sample(setup: StudySetup, sample: dict[str, float]) -> dict[str, Any]:
+    """One row of ``samples.csv``: the parameters and each loop's metrics.
+
+    Both loops run on the same compiled plant (built once per sample).  A run
+    that raises is recorded as failed with the error text in ``failure``.
+    """
+    sc = apply_sample(setup.scenario, sample)
+    row: dict[str, Any] = dict(sample)
+    sim = closed_loop_simulator(sc, rtol=setup.rtol, sample_time=setup.design.sample_time)
+    ctrls: dict[str, Callable[[], Any]] = {
+        "open": lambda: SchedulePlayer(setup.schedule, setup.design.sample_time, sc.hydraulics.dead_time),
+        # the controller knows only the nominal car
+        "closed": lambda: make_controller(setup.scenario, setup.schedule, setup.design, setup.feedforward),
+    }
+    for loop in setup.loops:
+        try:
+            res = run_closed_loop(sim, ctrls[loop]())
+            m = engagement_metrics(res, sc, setup.criteria)
+        except Exception as exc:  # recorded, not fatal: one sample must not end a study
+            m = {k: None for k in METRIC_COLUMNS}
+            m.update(failed=True, failure=f"error: {type(exc).__name__}: {exc}".replace("\n", " "),
+                     comfort_jerk_exceeded=None)
+        for k in (*METRIC_COLUMNS, "comfort_jerk_exceeded"):
+            row[f"{loop}_{k}"] = m[k]
+    return row
+
+
+def _evaluate_indexed(args: tuple[StudySetup, dict[str, float]]) -> dict[str, Any]:
+    return evaluate_sample(*args)
+
+
+def evaluate_samples(setup: StudySetup, samples: Sequence[dict[str, float]], *, workers: int = 1,
+                     scheduler: str | None = None,
+                     progress: Callable[[int, int], None] | None = None) -> list[dict[str, Any]]:
+    """Rows for ``samples`` (in order), on ``workers`` processes or a Dask cluster."""
+    from .study import parallel_map
+
+    rows = parallel_map(_evaluate_indexed, [(setup, s) for s in samples], workers=workers,
+                        scheduler=scheduler, progress=progress)
+    out = []
+    for i, r in enumerate(rows):
+        out.append({"sample": i, **r})
+    return out
+
+
+def sample_columns(loops: Sequence[str] = LOOPS) -> list[str]:
+    """Column order of ``samples.csv``."""
+    cols = ["sample", *PARAM_COLUMNS]
+    for loop in loops:
+        cols += [f"{loop}_{k}" for k in (*METRIC_COLUMNS, "comfort_jerk_exceeded")]
+    return cols
+
+
+def _stats(x: Sequence[float | None]) -> dict[str, Any]:
+    v = np.array([float(a) for a in x if a is not None and math.isfinite(float(a))])
+    if not v.size:
+        return {"n": 0, "mean": None, "std": None, "min": None, "p05": None, "median": None, "p95": None,
+                "max": None}
+    return {"n": int(v.size), "mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+            "min": float(v.min()), "p05": float(np.percentile(v, 5)), "median": float(np.median(v)),
+            "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+
+def summarize(rows: Sequence[dict[str, Any]], loops: Sequence[str] = LOOPS) -> dict[str, Any]:
+    """Summary statistics, failure rates and the open- vs closed-loop comparison."""
+    n = len(rows)
+    out: dict[str, Any] = {"n_samples": n, "loops": {}}
+    for loop in loops:
+        fails = [str(r[f"{loop}_failure"] or "") for r in rows]
+        rates = {c: (sum(c in f.split(";") for f in fails) / n if n else None) for c in FAILURES}
+        rates["error"] = sum(f.startswith("error") for f in fails) / n if n else None
+        comfort = [r[f"{loop}_comfort_jerk_exceeded"] for r in rows]
+        out["loops"][loop] = {
+            "failure_rate": (sum(bool(r[f"{loop}_failed"]) for r in rows) / n) if n else None,
+            "failure_rates": rates,
+            "comfort_jerk_exceeded_rate": (sum(bool(c) for c in comfort) / n) if n else None,
+            "statistics": {k: _stats([r[f"{loop}_{k}"] for r in rows])
+                           for k in METRIC_COLUMNS if k not in ("failed", "failure")},
+        }
+    if "open" in loops and "closed" in loops and n:
+        o, c = out["loops"]["open"], out["loops"]["closed"]
+
+        def spread(d: dict[str, Any], k: str) -> float | None:
+            s = d["statistics"][k]
+            return None if s["p95"] is None else s["p95"] - s["p05"]
+
+        cmp: dict[str, Any] = {
+            "failure_rate_open": o["failure_rate"], "failure_rate_closed": c["failure_rate"],
+        }
+        for k in ("lockup_time_s", "peak_abs_jerk_m_s3"):
+            cmp[f"{k}_std_open"] = o["statistics"][k]["std"]
+            cmp[f"{k}_std_closed"] = c["statistics"][k]["std"]
+            cmp[f"{k}_p05_p95_open"] = spread(o, k)
+            cmp[f"{k}_p05_p95_closed"] = spread(c, k)
+        cmp["closed_loop_better"] = bool(
+            c["failure_rate"] <= o["failure_rate"]
+            and all((cmp[f"{k}_std_closed"] or 0.0) < (cmp[f"{k}_std_open"] or math.inf)
+                    for k in ("lockup_time_s", "peak_abs_jerk_m_s3")))
+        out["comparison"] = cmp
+    return out
+
+
+def resolve_schedule(sc: Scenario, path: str | None = None) -> tuple[PressureSchedule, str]:
+    """The schedule to study and where it came from.
+
+    ``path``: that CSV; else the scenario's optimum from
+    :func:`dmu_control.ocp.optimize_schedule` when that module is available
+    and solves; else the scenario's ``[pressure]`` schedule.
+    """
+    from .schedule import read_csv
+
+    if path:
+        return read_csv(path, sc.clutch.max_pressure if sc.clutch else None), f"file:{path}"
+    try:
+        from .ocp import optimize_schedule  # optional: the optimal-schedule module
+    except ImportError:
+        return default_schedule(sc), "scenario [pressure] (dmu_control.ocp not available)"
+    try:
+        return optimize_schedule(sc).schedule, "optimal (dmu_control.ocp.optimize_schedule)"
+    except Exception as exc:  # fall back, and say so in summary.json
+        return default_schedule(sc), f"scenario [pressure] (optimisation failed: {type(exc).__name__}: {exc})"

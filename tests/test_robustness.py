@@ -1,0 +1,121 @@
+"""Uncertainty studies: reproducible sampling, sampled vehicles, failure criteria, open vs closed loop."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from dmu_control.cli import main
+from dmu_control.powertrain import build_drive, default_schedule
+from dmu_control.robustness import (FAILURES, PARAM_COLUMNS, Criteria, Uncertainty, apply_sample, draw_samples,
+                                    engagement_metrics, evaluate_samples, resolve_schedule, setup_study, summarize)
+from dmu_control.scenario import load, resolve
+from dmu_control.schedule import to_csv_text
+from dmu_control.simulate import Simulator
+
+
+@pytest.fixture(scope="module")
+def laden():
+    return load(resolve("railcar_laden"))
+
+
+@pytest.fixture(scope="module")
+def schedule_csv(laden, tmp_path_factory):
+    p = tmp_path_factory.mktemp("sched") / "schedule.csv"
+    p.write_text(to_csv_text(default_schedule(laden)), encoding="utf-8")
+    return p
+
+
+def test_samples_are_reproducible_and_inside_their_ranges(laden):
+    a, b = draw_samples(laden, 50, 7), draw_samples(laden, 50, 7)
+    assert a == b
+    assert draw_samples(laden, 50, 8) != a
+    # sample i does not depend on how many are drawn
+    assert draw_samples(laden, 5, 7) == a[:5]
+    spec = Uncertainty()
+    m = np.array([s["mass_kg"] for s in a])
+    assert m.min() >= laden.vehicle.mass * spec.mass_factor[0] and m.max() <= laden.vehicle.mass * spec.mass_factor[1]
+    for key in ("mu_factor", "engine_torque_factor", "lag_factor", "grade", "mu_slope_factor"):
+        v = np.array([s[key] for s in a])
+        lo, hi = getattr(spec, key)
+        assert lo <= v.min() and v.max() <= hi and np.ptp(v) > 0.3 * (hi - lo)
+    assert set(a[0]) == set(PARAM_COLUMNS)
+
+
+def test_a_sample_changes_the_physics(laden):
+    s = {"mass_kg": 56000.0, "mu_factor": 0.8, "mu_slope_factor": 0.0, "engine_torque_factor": 0.9,
+         "lag_factor": 2.0, "grade": 0.01}
+    sc = apply_sample(laden, s)
+    d0, d1 = build_drive(laden, "lamellar"), build_drive(sc, "lamellar")
+    R, i_t = laden.vehicle.wheel_radius, laden.i_t()
+    assert d1.J2 - d0.J2 == pytest.approx(8000.0 * R**2 / i_t**2)  # eq. 2
+    assert sc.clutch.friction_coefficient == pytest.approx(0.08)
+    assert sc.clutch.mu_factor == (1.0,) * len(laden.clutch.mu_factor)  # zero slope
+    assert sc.hydraulics.time_constant == pytest.approx(2 * laden.hydraulics.time_constant)
+    assert max(sc.engine.full_load_torque) == pytest.approx(0.9 * max(laden.engine.full_load_torque))
+    assert sc.vehicle.davis_a == pytest.approx(laden.vehicle.davis_a * 56 / 48)
+    assert laden.vehicle.mass == 48000.0  # nominal untouched
+
+
+def test_failure_criteria_flag_what_they_say(laden):
+    res = Simulator(build_drive(laden, "lamellar"), rtol=1e-7).run()
+    lock = res.lockup_time()
+    ok = engagement_metrics(res, laden, Criteria(t_max=lock + 0.1, jerk_fail_factor=1e6))
+    assert ok["failure"] == "" and not ok["failed"] and ok["lockup_time_s"] == pytest.approx(lock)
+    late = engagement_metrics(res, laden, Criteria(t_max=lock - 0.1, jerk_fail_factor=1e6))
+    assert late["failure"] == "no_lockup"
+    jerky = engagement_metrics(res, laden, Criteria(t_max=lock + 0.1, jerk_fail_factor=0.5))
+    assert jerky["failure"] == "jerk" and jerky["comfort_jerk_exceeded"]
+    import dataclasses as dc
+    hot = dc.replace(laden, clutch=dc.replace(laden.clutch, max_slip_energy=1000.0))
+    assert "thermal" in engagement_metrics(res, hot, Criteria(t_max=lock + 0.1, jerk_fail_factor=1e6))["failure"]
+    stall = dc.replace(laden, engine=dc.replace(laden.engine, stall_speed=laden.engine.initial_speed))
+    assert "stall" in engagement_metrics(res, stall, Criteria(t_max=lock + 0.1, jerk_fail_factor=1e6))["failure"]
+    assert set(FAILURES) == {"no_lockup", "stall", "jerk", "thermal"}
+
+
+def test_closed_loop_cuts_failures_and_spread(laden):
+    """Over the same 8 sampled vehicles the controller fails less and scatters less than the schedule."""
+    setup = setup_study(laden, default_schedule(laden))
+    rows = evaluate_samples(setup, draw_samples(laden, 8, 3), workers=2)
+    s = summarize(rows)
+    c = s["comparison"]
+    assert c["failure_rate_closed"] < c["failure_rate_open"]
+    assert c["lockup_time_s_std_closed"] < c["lockup_time_s_std_open"]
+    assert c["peak_abs_jerk_m_s3_std_closed"] < 0.5 * c["peak_abs_jerk_m_s3_std_open"]
+    assert s["loops"]["closed"]["statistics"]["peak_abs_jerk_m_s3"]["median"] < \
+        s["loops"]["open"]["statistics"]["peak_abs_jerk_m_s3"]["median"]
+    assert c["closed_loop_better"]
+
+
+def test_cli_same_seed_gives_identical_samples(tmp_path, schedule_csv):
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    base = ["robustness", "railcar_laden", "--schedule", str(schedule_csv), "--samples", "3", "--quiet"]
+    assert main([*base, "--seed", "5", "--workers", "1", "--out", str(a)]) == 0
+    assert main([*base, "--seed", "5", "--workers", "2", "--out", str(b)]) == 0
+    assert main([*base, "--seed", "6", "--workers", "2", "--out", str(c)]) == 0
+    ta = (a / "samples.csv").read_bytes()
+    assert ta == (b / "samples.csv").read_bytes()
+    assert ta != (c / "samples.csv").read_bytes()
+    rows = list(csv.DictReader(ta.decode().splitlines()))
+    assert len(rows) == 3 and rows[0]["sample"] == "0"
+    summary = json.loads((a / "summary.json").read_text())
+    assert summary["schedule_source"].startswith("file:")
+    assert summary["n_samples"] == 3 and set(summary["loops"]) == {"open", "closed"}
+    for f in ("distributions.png", "distributions.svg", "lockup_vs_mass.png", "schedule.csv"):
+        assert (a / f).is_file()
+
+
+def test_schedule_file_is_used(laden, schedule_csv):
+    s, src = resolve_schedule(laden, str(schedule_csv))
+    assert src == f"file:{schedule_csv}"
+    assert s.p_pa == pytest.approx(default_schedule(laden).p_pa, rel=1e-9)
+
+
+def test_cli_rejects_bad_sample_count(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["robustness", "railcar_laden", "--samples", "0", "--out", "x"])
+    assert e.value.code == 2
