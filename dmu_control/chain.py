@@ -492,7 +492,8 @@ class Chain:
             default all ``FORWARD``/``BACKWARD`` by the sign of the slip is *not*
             assumed: the default is all sliding forward.
         concat : callable, optional
-            How to stack the derivative list (``ca.vertcat`` for CasADi);
+            How to stack the derivative list, called with the list (e.g.
+            ``lambda v: ca.vertcat(*v)`` for CasADi, ``np.array`` for numpy);
             default returns a list.
 
         Returns

@@ -337,3 +337,13 @@ def test_brake_holds_until_torque_exceeds_static_capacity():
     assert len(i) == 2
     assert res.y["a"][i[0]] == 0.0
     assert res.y["a"][i[1]] == pytest.approx((Cs - Ck) / J, rel=1e-9)
+
+
+def test_concat_stacks_the_derivative_as_documented():
+    ch = build_drive(shipped("paper_dmmu"), "flexible", engine_model=False, resistance_model=False).chain
+    x = ca.SX.sym("x", ch.nx)
+    xd = ch.evaluate(CASADI, 0.0, x, {"Mk": 1.0}, [], concat=lambda v: ca.vertcat(*v))["xdot"]
+    assert xd.shape == (ch.nx, 1)
+    xn = ch.evaluate(NUMPY, 0.0, list(np.zeros(ch.nx)), {"Mk": 1.0}, [], concat=np.array)["xdot"]
+    assert xn.shape == (ch.nx,)
+    assert xn[2] == pytest.approx(1.0 / ch.cluster_mass[0])
