@@ -33,7 +33,7 @@ def excitation_orders(cylinders: int, max_order: float | None = None, step: floa
     q_max = main_order(cylinders) if max_order is None else float(max_order)
     if not (step > 0 and q_max >= step):
         raise ModelError(f"bad excitation orders: step {step:g}, maximum {q_max:g}")
-    n = int(math.floor(q_max / step + 1e-9))
+    n = math.floor(q_max / step + 1e-9)
     return [step * (i + 1) for i in range(n)]
 
 

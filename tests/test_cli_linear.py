@@ -7,12 +7,11 @@ import json
 import re
 
 import pytest
+from conftest import shipped
 
 from dmu_control.cli import main
 from dmu_control.linear import linear_model, modal_analysis
 from dmu_control.scenario import resolve
-
-from conftest import shipped
 
 
 def _csv(path):
@@ -42,7 +41,7 @@ def test_modal_json_prints_the_issue_shape(capsys):
 def test_modal_one_gear_table_and_files(tmp_path, capsys):
     assert main(["modal", "paper_dmmu", "--gear", "2", "--out", str(tmp_path / "m"), "--quiet"]) == 0
     text = capsys.readouterr().out
-    assert re.search(r"^\s+2\s+17\.5\s+1\s+14\.39", text, re.M), text
+    assert re.search(r"^\s+2\s+17\.5\s+1\s+14\.39", text, re.MULTILINE), text
     rows = _csv(tmp_path / "m" / "modal_table.csv")
     assert list(rows[0]) == ["gear", "i_t", "mode", "rigid_body", "freq_hz", "damped_freq_hz", "damping_ratio",
                              "node"]

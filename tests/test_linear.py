@@ -4,24 +4,37 @@ Campbell, design chart and the small-signal match with the nonlinear simulator."
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import control
 import numpy as np
 import pytest
 import scipy.linalg
+from conftest import shipped
 
 from dmu_control.campbell import campbell, excitation_orders, main_order
 from dmu_control.chain import NUMPY, ChainBuilder
 from dmu_control.errors import ModelError, ScenarioError
-from dmu_control.linear import (BODE_PAIRS, damp_table, design_chart, find_equilibrium, frequency_grid,
-                                frequency_response_data, linear_model, linear_models, linearize, modal_analysis,
-                                modal_json, modal_table, resonance_peaks, transfer_at)
+from dmu_control.linear import (
+    BODE_PAIRS,
+    damp_table,
+    design_chart,
+    find_equilibrium,
+    frequency_grid,
+    frequency_response_data,
+    linear_model,
+    linear_models,
+    linearize,
+    modal_analysis,
+    modal_json,
+    modal_table,
+    resonance_peaks,
+    transfer_at,
+)
 from dmu_control.powertrain import Drive, build_drive
 from dmu_control.simulate import Simulator
 from dmu_control.units import RPM
-
-from conftest import shipped
 
 
 def _with(sc, *, k=None, c=None, b1=None, b2=None):
@@ -111,7 +124,7 @@ def test_j2_changes_with_gear_as_eq2():
         assert lm.M[1, 1] == pytest.approx(J2, rel=1e-14)
         assert lm.drive.J2 == pytest.approx(J2, rel=1e-14)
         assert lm.sys.B[2, 1] == pytest.approx(-1.0 / J2, rel=1e-14)
-    assert all(a < b for a, b in zip(J2s, J2s[1:]))  # higher gear (smaller i_t), larger reflected car inertia
+    assert all(a < b for a, b in itertools.pairwise(J2s))  # higher gear (smaller i_t), larger reflected car inertia
 
 
 def test_lamellar_locks_the_clutch_with_the_drum():

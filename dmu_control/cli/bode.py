@@ -4,8 +4,17 @@ from __future__ import annotations
 
 import argparse
 
-from ..linear import (BODE_PAIRS, frequency_grid, frequency_response_columns, frequency_response_data,
-                      linear_model, modal_analysis, resonance_peaks)
+import numpy as np
+
+from ..linear import (
+    BODE_PAIRS,
+    frequency_grid,
+    frequency_response_columns,
+    frequency_response_data,
+    linear_model,
+    modal_analysis,
+    resonance_peaks,
+)
 from ..output import csv_text, staged_output
 from ..provenance import provenance
 from ._common import add_scenario_arg, bad_cli, load_scenario, positive_float, progress
@@ -40,6 +49,11 @@ def run(args: argparse.Namespace) -> int:
     omega = frequency_grid([m["freq_hz"] for m in el], [m["damping_ratio"] for m in el], args.points,
                            args.f_min, args.f_max)
     data = frequency_response_data(lm, omega, BODE_PAIRS)
+    # A locked drive without coupling has no twist: drop transfers that are identically zero.
+    zero = [pr for pr in BODE_PAIRS if not np.any(data["H"][pr])]
+    for pr in zero:
+        progress(args, f"{pr[0]} -> {pr[1]} is identically zero for this drive: not written")
+    data["pairs"] = [pr for pr in BODE_PAIRS if pr not in zero]
     peaks = resonance_peaks(lm, data, modes)
     from ..report.figures import save
     from ..report.linear_figures import bode_figure
@@ -52,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         st.write_json("resonance_peaks.json", {"gear": lm.gear, "i_t": sc.i_t(lm.gear), "peaks": peaks,
                                                "modes": modes, "operating_point": lm.op.to_dict(),
                                                "provenance": provenance(sc)})
-        for pr in BODE_PAIRS:
+        for pr in data["pairs"]:
             save(bode_figure([lm], pr, omega, peaks=peaks,
                              title=f"{sc.name}, gear {lm.gear}: {pr[0]} -> {pr[1]}"),
                  st.path(f"bode_{pr[0]}_{pr[1]}"))

@@ -12,13 +12,13 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import control  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import control
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
-from ..linear import LinearModel  # noqa: E402
-from .figures import STYLE  # noqa: E402
+from ..linear import LinearModel
+from .figures import STYLE
 
 _UNITS = {"dphi": "rad", "n1": "rad/s", "n2": "rad/s", "v": "m/s", "a": "m/s$^2$", "Mc": "N m",
           "Mk": "N m", "Mr": "N m"}
