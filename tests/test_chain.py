@@ -347,3 +347,35 @@ def test_concat_stacks_the_derivative_as_documented():
     xn = ch.evaluate(NUMPY, 0.0, list(np.zeros(ch.nx)), {"Mk": 1.0}, [], concat=np.array)["xdot"]
     assert xn.shape == (ch.nx,)
     assert xn[2] == pytest.approx(1.0 / ch.cluster_mass[0])
+
+
+def test_clutch_and_brake_stuck_together_break_away_in_turn():
+    """Two stuck elements at once; the brake lets go first, then the clutch (closed form)."""
+    rate, JA, JB = 100.0, 1.0, 3.0
+    b = ChainBuilder()
+    b.inertia("A", J=JA)
+    b.inertia("B", J=JB)
+    b.torque("T", "A", lambda bk, env: rate * env.t)
+    b.clutch("clutch", "A", "B", normal_force=_const(100.0), mu=Table1D.constant(0.8), cgeo=1.0, peak=1.25)
+    b.brake("brake", "B", normal_force=_const(100.0), mu=Table1D.constant(0.4), cgeo=1.0, peak=1.25)
+    res = Simulator(ChainDrive(b.build(), t_end=2.0, output_step=1e-2)).run()
+    # brake: static 50, kinetic 40; clutch: static 100, kinetic 80
+    t1 = 50.0 / rate
+    T2 = (100.0 - 40.0 * JA / (JA + JB)) / (1.0 - JA / (JA + JB))  # clutch torque T - JA*a reaches 100
+    t2 = T2 / rate
+    assert [(e.element, e.mode) for e in res.events] == [("brake", "forward"), ("clutch", "forward")]
+    assert res.events[0].t == pytest.approx(t1, abs=1e-9)
+    assert res.events[1].t == pytest.approx(t2, abs=1e-9)
+    t, wA, wB = res.t, res.x[2], res.x[3]
+
+    def w_locked(s):
+        return (0.5 * rate * (s**2 - t1**2) - 40.0 * (s - t1)) / (JA + JB)
+
+    i0, i1, i2 = t <= t1, (t > t1) & (t <= t2), t > t2
+    assert np.all(wA[i0] == 0.0) and np.all(wB[i0] == 0.0)
+    np.testing.assert_allclose(wA[i1], w_locked(t[i1]), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(wB[i1], w_locked(t[i1]), rtol=1e-9, atol=1e-12)
+    w2 = w_locked(t2)
+    np.testing.assert_allclose(wA[i2], w2 + (0.5 * rate * (t[i2] ** 2 - t2**2) - 80.0 * (t[i2] - t2)) / JA,
+                               rtol=1e-9)
+    np.testing.assert_allclose(wB[i2], w2 + (80.0 - 40.0) / JB * (t[i2] - t2), rtol=1e-9)
