@@ -1,0 +1,50 @@
+"""``dmu-control sweep SWEEP.toml --out DIR [--workers N] [--scheduler ADDRESS]``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from ._common import bad_cli, progress
+
+ORDER = 80
+
+
+def _workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--workers must be an integer, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"--workers must be >= 1, got {n}")
+    return n
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sweep", help="design study over scenario parameters: results.csv, sweep.json (resumable)")
+    p.add_argument("sweep", metavar="SWEEP.toml", help="sweep file (a TOML file with a [sweep] table)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output folder; rerunning with the same folder resumes an interrupted sweep")
+    p.add_argument("--workers", type=_workers, default=None,
+                   help="local worker processes (default: the number of CPUs)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run on an existing Dask distributed cluster (e.g. tcp://host:8786) instead")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..study import ProgressBar, load_sweep, points_of, run_sweep
+
+    sw = load_sweep(args.sweep)
+    if args.scheduler is not None and args.workers is not None:
+        raise bad_cli("--workers", "give either --workers (local processes) or --scheduler (Dask), not both")
+    workers = args.workers or os.cpu_count() or 1
+    n = len(points_of(sw))
+    where = f"Dask scheduler {args.scheduler}" if args.scheduler else f"{workers} worker(s)"
+    progress(args, f"sweep {sw.name}: {n} points x {', '.join(sw.kinds)} on {where}")
+    bar = ProgressBar(n, "points", quiet=args.quiet)
+    meta = run_sweep(sw, args.out, workers=workers, scheduler=args.scheduler, progress=bar)
+    progress(args, f"wrote {args.out}/results.csv, sweep.json ({meta['n_computed']} computed, "
+             f"{meta['n_resumed']} resumed, {meta['n_failed_rows']} failed rows)")
+    return 0
