@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         "max_run_s": max(times),
         "target_s": TARGET_S,
         "meets_target": med <= TARGET_S,
-        "n_samples": int(len(exact.t)),
+        "n_samples": len(exact.t),
         "events": [(e.t, e.element, e.mode) for e in exact.events],
         "rk4_dt_s": args.dt,
         "rk4_s": t_rk4,

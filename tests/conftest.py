@@ -18,9 +18,9 @@ import pytest
 
 matplotlib.use("Agg")
 
-from dmu_control.chain import Chain  # noqa: E402
-from dmu_control.scenario import Scenario, load, resolve, shipped_scenarios  # noqa: E402
-from dmu_control.simulate import OUTPUT_KEYS  # noqa: E402
+from dmu_control.chain import Chain
+from dmu_control.scenario import Scenario, load, resolve, shipped_scenarios
+from dmu_control.simulate import OUTPUT_KEYS
 
 #: The scenarios the issue requires; every shipped one is tested (``SHIPPED``).
 REQUIRED = ("paper_dmmu", "railcar_laden", "railcar_empty")
@@ -28,7 +28,7 @@ SHIPPED = tuple(p.stem for p in shipped_scenarios())
 assert set(REQUIRED) <= set(SHIPPED), SHIPPED
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def shipped(name: str) -> Scenario:
     """A shipped scenario, loaded once per session (Scenario is frozen)."""
     return load(resolve(name))

@@ -11,13 +11,12 @@ import itertools
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import SHIPPED, ChainDrive, shipped
 
 from dmu_control.chain import BACKWARD, CASADI, FORWARD, NUMPY, STUCK, ChainBuilder, Table1D
 from dmu_control.errors import ModelError, ScenarioError
 from dmu_control.powertrain import VARIANTS, build_drive
 from dmu_control.simulate import Simulator
-
-from conftest import SHIPPED, ChainDrive, shipped
 
 # ---------------------------------------------------------------------------
 # Eq. 7: M, D, K and the input matrix, reproduced exactly
@@ -60,7 +59,7 @@ def test_eq7_matrices_from_casadi_jacobians(name, gear):
     acc = ca.vertcat(*ev["xdot"][2:4])
     f = ca.Function("eq7", [x, u], [ca.jacobian(acc, x[0:2]), ca.jacobian(acc, x[2:4]), ca.jacobian(acc, u),
                                      ca.vertcat(*ev["xdot"][0:2])])
-    dphi, domega, du, vel = (np.array(v) for v in f(np.zeros(ch.nx), np.zeros(2)))
+    dphi, domega, du, _ = (np.array(v) for v in f(np.zeros(ch.nx), np.zeros(2)))
     # M phi'' + D phi' + K phi = [Mk, -Mr]  =>  phi'' = -M^-1 K phi - M^-1 D phi' + M^-1 [Mk, -Mr]
     np.testing.assert_allclose(-M @ dphi, K, rtol=1e-12, atol=1e-12 * np.abs(K).max())
     np.testing.assert_allclose(-M @ domega, D, rtol=1e-12, atol=1e-12 * max(np.abs(D).max(), 1.0))
@@ -77,7 +76,7 @@ def test_eq7_matrices_from_numpy_unit_perturbations(name):
         M, D, K, _ = _paper_matrices(sc, gear)
         ch = build_drive(sc, "flexible", gear=gear, engine_model=False, resistance_model=False).chain
 
-        def acc(x, u=None):
+        def acc(x, u=None, ch=ch):
             return np.array(ch.evaluate(NUMPY, 0.0, list(x), u or {}, [])["xdot"][2:4], float)
 
         assert np.all(acc(np.zeros(ch.nx)) == 0.0)

@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import shipped
 
 from dmu_control.cli import main
 from dmu_control.metrics import METRIC_KEYS
@@ -17,8 +18,6 @@ from dmu_control.scenario import resolve
 from dmu_control.schedule import PressureSchedule, read_csv, to_csv_text
 from dmu_control.simulate import Simulator
 from dmu_control.units import BAR, RPM
-
-from conftest import shipped
 
 TIMESERIES_REQUIRED = ["t_s", "Mk_Nm", "Mr_Nm", "Mt_Nm", "Mpr_Nm", "Mc_Nm", "n1_rpm", "n2_rpm", "dphi_rad",
                        "slip_rad_s", "v_m_s", "a_m_s2", "jerk_m_s3", "p_bar", "P_slip_W"]
@@ -116,7 +115,8 @@ def test_validate_ok_and_json(capsys):
 
 
 def test_python_dash_m_help():
-    r = subprocess.run([sys.executable, "-m", "dmu_control", "--help"], capture_output=True, text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-m", "dmu_control", "--help"], capture_output=True, text=True, timeout=120,
+                       check=False)
     assert r.returncode == 0, r.stderr
     assert "simulate" in r.stdout and "validate" in r.stdout
 

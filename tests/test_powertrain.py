@@ -6,14 +6,13 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import REQUIRED, shipped
 
 from dmu_control.chain import BACKWARD, FORWARD, NUMPY, STUCK
 from dmu_control.errors import ScenarioError
 from dmu_control.powertrain import VARIANTS, build_drive, default_schedule
 from dmu_control.resistance import G
 from dmu_control.schedule import PressureSchedule
-
-from conftest import REQUIRED, shipped
 
 
 @pytest.mark.parametrize("name", REQUIRED)

@@ -12,14 +12,13 @@ import dataclasses
 import math
 
 import pytest
+from conftest import SHIPPED, raw_toml, shipped
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from dmu_control.errors import ModelError, ScenarioError
+from dmu_control.errors import ScenarioError
 from dmu_control.powertrain import VARIANTS, build_drive
 from dmu_control.scenario import SECTIONS, Scenario, from_dict, load, resolve
-
-from conftest import SHIPPED, raw_toml, shipped
 
 # ---------------------------------------------------------------------------
 # Shipped scenarios

@@ -10,6 +10,7 @@ import functools
 
 import numpy as np
 import pytest
+from conftest import REQUIRED, SHIPPED, shipped
 
 from dmu_control.chain import STUCK
 from dmu_control.metrics import compute_metrics, energy_balance
@@ -17,10 +18,8 @@ from dmu_control.powertrain import VARIANTS, build_drive
 from dmu_control.simulate import Simulator
 from dmu_control.units import RPM
 
-from conftest import REQUIRED, SHIPPED, shipped
 
-
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def run(name: str, variant: str):
     """One simulation per (scenario, variant) and session; results are read-only."""
     sc = shipped(name)
