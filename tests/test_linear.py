@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 from conftest import shipped
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dmu_control.campbell import campbell, excitation_orders, main_order
 from dmu_control.chain import NUMPY, ChainBuilder
@@ -439,3 +441,25 @@ def test_modal_json_shape():
         for m in g["modes"]:
             assert list(m) == ["freq_hz", "damped_freq_hz", "damping_ratio", "rigid_body", "shape"]
             assert set(m["shape"]) == {"engine", "gearbox_in", "wheelset", "vehicle"}
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.1, 50.0), st.floats(1e2, 1e5)), min_size=2, max_size=6))
+def test_random_free_chains_equal_eigh(parts):
+    """Any free spring chain: the linear model's modes are eigh(K, M) of the hand-built matrices."""
+    b = ChainBuilder()
+    n = len(parts)
+    for i, (J, _) in enumerate(parts):
+        b.inertia(f"j{i}", J)
+    K = np.zeros((n, n))
+    for i in range(n - 1):
+        k = parts[i][1]
+        b.spring_damper(f"s{i}", f"j{i}", f"j{i + 1}", k)
+        K[i:i + 2, i:i + 2] += k * np.array([[1, -1], [-1, 1]])
+    M = np.diag([J for J, _ in parts])
+    modes = modal_analysis(linearize(b.build()))
+    lam = scipy.linalg.eigh(K, M, eigvals_only=True)
+    assert [m["rigid_body"] for m in modes] == [True] + [False] * (n - 1)
+    np.testing.assert_allclose([m["freq_hz"] for m in modes[1:]], np.sqrt(lam[1:]) / (2 * math.pi), rtol=1e-8)
+    for m in modes[1:]:  # mode j of a chain has j nodes, one per sign change
+        assert len(m["nodes"]) == m["index"]
