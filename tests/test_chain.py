@@ -7,6 +7,7 @@ from :class:`ChainBuilder` and compared with closed forms.
 from __future__ import annotations
 
 import itertools
+import math
 
 import casadi as ca
 import numpy as np
@@ -378,3 +379,66 @@ def test_clutch_and_brake_stuck_together_break_away_in_turn():
     np.testing.assert_allclose(wA[i2], w2 + (0.5 * rate * (t[i2] ** 2 - t2**2) - 80.0 * (t[i2] - t2)) / JA,
                                rtol=1e-9)
     np.testing.assert_allclose(wB[i2], w2 + (80.0 - 40.0) / JB * (t[i2] - t2), rtol=1e-9)
+
+
+def test_brake_reverses_without_sticking_when_torque_exceeds_capacity():
+    """Oscillating torque on a braked inertia: break-away, then each zero crossing of the
+    speed finds |T| above the static capacity, so the brake slides on in the other
+    direction (one event per crossing, no stuck interval)."""
+    from scipy.optimize import brentq
+
+    A, w, Ck, Cs = 100.0, 2 * np.pi, 40.0, 50.0
+
+    def torque(bk, env):
+        return A * (ca.sin(w * env.t) if bk is CASADI else np.sin(w * env.t))
+
+    b = ChainBuilder()
+    b.inertia("a", J=1.0)
+    b.torque("T", "a", torque)
+    b.brake("brake", "a", normal_force=_const(100.0), mu=Table1D.constant(0.4), cgeo=1.0, peak=1.25)
+    res = Simulator(ChainDrive(b.build(), t_end=2.0, output_step=1e-2)).run()
+    # closed form: break-away at A sin(w t) = Cs, then w(t) = A/w (cos w t0 - cos w t) - s Ck (t - t0)
+    t0, s, expected = math.asin(Cs / A) / w, 1.0, []
+    expected.append((t0, "forward"))
+    while True:
+        def speed(t, t0=t0, s=s):
+            return A / w * (np.cos(w * t0) - np.cos(w * t)) - s * Ck * (t - t0)
+        ts = np.linspace(t0 + 1e-6, 2.0, 20001)
+        v = speed(ts)
+        k = np.nonzero(np.sign(v) != s)[0]
+        if not k.size:
+            break
+        t0 = brentq(speed, ts[k[0] - 1], ts[k[0]], xtol=1e-14)
+        assert abs(A * math.sin(w * t0)) > Cs  # cannot stick here
+        s = -s
+        expected.append((t0, "forward" if s > 0 else "backward"))
+    assert len(expected) >= 4
+    assert [(e.element, e.mode) for e in res.events] == [("brake", m) for _, m in expected]
+    for e, (te, _) in zip(res.events, expected):
+        assert e.t == pytest.approx(te, abs=1e-8)
+
+
+# ---------------------------------------------------------------------------
+# Known simulator bugs (dmu_control/simulate.py, reported to the lead)
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.xfail(strict=True, reason="simulate.py: when t_end is not a multiple of output_step the last "
+                   "chunk sample (the state at the next grid point) is relabelled t_end")
+def test_t_end_off_the_output_grid_ends_with_the_state_at_t_end():
+    d = build_drive(shipped("paper_dmmu"), "lamellar")
+    off = Simulator(d).run(0.0105)
+    ref = Simulator(d, output_step=5e-4).run(0.0105)  # 0.0105 is on this grid
+    assert off.t[-1] == pytest.approx(0.0105)
+    np.testing.assert_allclose(off.x[:, -1], ref.x[:, -1], rtol=1e-6)
+
+
+@pytest.mark.xfail(strict=True, raises=ValueError,
+                   reason="simulate.py: an event between t_end and the next output grid point is bracketed "
+                   "with the clipped time t_end, and brentq raises 'f(a) and f(b) must have different signs'")
+def test_t_end_just_before_a_lockup():
+    sim = Simulator(build_drive(shipped("paper_dmmu"), "lamellar"))
+    t_lock = sim.run().lockup_time()
+    res = sim.run(t_lock - 1e-6)
+    assert res.t[-1] == pytest.approx(t_lock - 1e-6, abs=1e-12)
+    assert res.events == []
