@@ -47,6 +47,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DmuError as exc:
         print(f"dmu-control: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except BrokenPipeError:
+        # the reader went away (``dmu-control modal ... | head``): not an error
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print("dmu-control: interrupted", file=sys.stderr)
         return 130
