@@ -53,6 +53,7 @@ from .powertrain import build_drive, default_schedule
 from .scenario import Scenario
 from .schedule import PressureSchedule
 from .simulate import SimulationResult, Simulator
+from .units import RPM
 
 #: Default ECU sample time, s.
 SAMPLE_TIME = 0.01
@@ -182,6 +183,9 @@ class SlipController:
         closed by ramping the command, s.
     speed_filter : float
         Time constant of the ECU's low-pass filter on the engine speed, s.
+    n_relax : float
+        Engine speed (rad/s) below which the profile's time runs slower, in
+        proportion to the margin above ``n_protect`` (it stops there).
     """
 
     profile: SlipProfile
@@ -198,6 +202,8 @@ class SlipController:
     lock_samples: int = 3
     t_force: float = 0.3
     speed_filter: float = 0.5
+    n_relax: float = 0.0
+    _tau: float = field(default=0.0, init=False, repr=False)
     _w1f: float | None = field(default=None, init=False, repr=False)
     _integral: float = field(default=0.0, init=False, repr=False)
     _p_last: float | None = field(default=None, init=False, repr=False)
@@ -208,6 +214,7 @@ class SlipController:
         """Clear the controller's state before a new run."""
         self._integral, self._p_last, self._locked, self._forcing = 0.0, None, 0, False
         self._w1f = None
+        self._tau = 0.0
 
     def __call__(self, t: float, y: dict[str, float]) -> dict[str, float]:
         s = float(y["slip"])
@@ -219,7 +226,14 @@ class SlipController:
         self._locked = self._locked + 1 if ok else 0
         dp_max = self.rate_max * ts if self.rate_max > 0 else math.inf
         p_last = ff if self._p_last is None else self._p_last
-        if self._locked >= self.lock_samples or self._forcing or t >= self.profile.t_end + self.t_force:
+        n1 = float(y["n1"])
+        # Time scaling: when the engine lugs below n_relax (its governor at full load),
+        # the profile advances more slowly, down to a standstill at n_protect: the car
+        # then accelerates with what the engine can give instead of dragging it down.
+        kappa = min(max((n1 - self.n_protect) / max(self.n_relax - self.n_protect, 1e-9), 0.0), 1.0)
+        tau = self._tau
+        self._tau += kappa * ts
+        if self._locked >= self.lock_samples or self._forcing or tau >= self.profile.t_end + self.t_force:
             # locked (or overdue): ramp to the static margin at the valve's rate
             self._forcing = self._forcing or self._locked < self.lock_samples
             p = min(self.p_max, p_last + dp_max) if math.isfinite(dp_max) else self.p_max
@@ -229,11 +243,10 @@ class SlipController:
         # filtered) engine speed: engine-speed dips under the governor then do not
         # reach the car, and at the profile's end the reference is ``-s_end`` above
         # the engine speed, so the clutch closes with a small slip rate.
-        n1 = float(y["n1"])
         a_f = ts / (self.speed_filter + ts)
         self._w1f = n1 if self._w1f is None else self._w1f + a_f * (n1 - self._w1f)
         prof = self.profile
-        g = (prof.s0 - prof(t)) / (prof.s0 - prof.s_end)
+        g = (prof.s0 - prof(tau)) / (prof.s0 - prof.s_end)
         w2_ref = g * (self._w1f - prof.s_end)
         e = s - (n1 - w2_ref)
         deficit = max(self.n_protect - float(y["n1"]), 0.0)
@@ -242,7 +255,7 @@ class SlipController:
         p = min(max(p, p_last - dp_max), p_last + dp_max)
         # conditional integration: integrate only when the command is not held by a limit
         # (or the error drives it back from the limit) and the engine protection is idle
-        if deficit == 0.0 and (abs(p - p_unsat) < 1e-9 * max(1.0, abs(p)) or (p - p_unsat) * e > 0):
+        if deficit == 0.0 and kappa == 1.0 and (abs(p - p_unsat) < 1e-9 * max(1.0, abs(p)) or (p - p_unsat) * e > 0):
             self._integral += e * ts
         self._p_last = p
         return {"p_cmd": p}
@@ -270,6 +283,8 @@ class ControllerDesign:
         Engine-protection gain, bar per rad/s.
     protect_frac : float
         ``n_protect = stall + protect_frac * (idle - stall)``.
+    relax_margin_rpm : float
+        ``n_relax = n_protect + relax_margin_rpm``: below it the profile slows down.
     ff_iterations : int
         Learning iterations of the feedforward on the nominal model.
     """
@@ -283,6 +298,7 @@ class ControllerDesign:
     ki_bar: float = 1.0
     kn_bar: float = 2.0
     protect_frac: float = 1.25
+    relax_margin_rpm: float = 100.0
     ff_iterations: int = 2
 
 
@@ -309,13 +325,15 @@ def make_controller(sc: Scenario, schedule: PressureSchedule | None = None,
                                design.accel_frac * sc.comfort.accel_limit,
                                design.jerk_frac * sc.comfort.jerk_limit, ratio)
     e = sc.engine
+    n_protect = e.stall_speed + design.protect_frac * (e.idle_speed - e.stall_speed)
     return SlipController(
         profile=prof,
         feedforward=feedforward or schedule,
         kp=design.kp_bar * 1e5,
         ki=design.ki_bar * 1e5,
         kn=design.kn_bar * 1e5,
-        n_protect=e.stall_speed + design.protect_frac * (e.idle_speed - e.stall_speed),
+        n_protect=n_protect,
+        n_relax=n_protect + design.relax_margin_rpm * RPM,
         p_min=0.0,
         p_max=cl.max_pressure,
         rate_max=cl.max_pressure_rate,

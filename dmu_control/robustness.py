@@ -48,10 +48,10 @@ import numpy as np
 from .control_loop import (ControllerDesign, SchedulePlayer, closed_loop_simulator, learn_feedforward,
                            make_controller, run_closed_loop)
 from .metrics import compute_metrics
-from .powertrain import default_schedule
+from .powertrain import build_drive, default_schedule
 from .scenario import Scenario
 from .schedule import PressureSchedule
-from .simulate import SimulationResult
+from .simulate import SimulationResult, Simulator
 from .units import RPM
 
 #: Columns of the sampled parameters in ``samples.csv`` (in order).
@@ -63,6 +63,8 @@ METRIC_COLUMNS: tuple[str, ...] = ("lockup_time_s", "peak_abs_jerk_m_s3", "peak_
                                    "failed", "failure")
 #: Failure criteria, in the order they are listed in a ``failure`` cell.
 FAILURES: tuple[str, ...] = ("no_lockup", "stall", "jerk", "thermal")
+#: Loops compared by default: ``open`` (the schedule, sampled and held by the ECU) and ``closed``.
+#: ``schedule`` (the continuous schedule, no ECU) is the cheapest evaluation, used by the benchmark.
 LOOPS: tuple[str, ...] = ("open", "closed")
 
 
@@ -198,7 +200,8 @@ def evaluate_sample(setup: StudySetup, sample: dict[str, float]) -> dict[str, An
     """
     sc = apply_sample(setup.scenario, sample)
     row: dict[str, Any] = dict(sample)
-    sim = closed_loop_simulator(sc, rtol=setup.rtol, sample_time=setup.design.sample_time)
+    ecu = [loop for loop in setup.loops if loop != "schedule"]
+    sim = closed_loop_simulator(sc, rtol=setup.rtol, sample_time=setup.design.sample_time) if ecu else None
     ctrls: dict[str, Callable[[], Any]] = {
         "open": lambda: SchedulePlayer(setup.schedule, setup.design.sample_time, sc.hydraulics.dead_time),
         # the controller knows only the nominal car
@@ -206,7 +209,10 @@ def evaluate_sample(setup: StudySetup, sample: dict[str, float]) -> dict[str, An
     }
     for loop in setup.loops:
         try:
-            res = run_closed_loop(sim, ctrls[loop]())
+            if loop == "schedule":  # the continuous schedule, no ECU: the cheapest evaluation
+                res = Simulator(build_drive(sc, "lamellar", schedule=setup.schedule), rtol=setup.rtol).run()
+            else:
+                res = run_closed_loop(sim, ctrls[loop]())
             m = engagement_metrics(res, sc, setup.criteria)
         except Exception as exc:  # recorded, not fatal: one sample must not end a study
             m = {k: None for k in METRIC_COLUMNS}

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -85,3 +85,67 @@ def scatter_figure(rows: Sequence[dict[str, Any]], stem: Path, loops: Sequence[s
         ax.legend(loc="best")
         fig.tight_layout()
     return save(fig, Path(stem))
+
+
+def _scatter_figure_of(rows: Sequence[dict[str, Any]], loops: Sequence[str] = ("open", "closed")) -> Figure:
+    with plt.style.context(STYLE):
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        for loop in loops:
+            sel = [r for r in rows if r.get(f"{loop}_lockup_time_s") not in (None, "")]
+            if sel:
+                ax.scatter([r["mass_kg"] / 1e3 for r in sel], [r[f"{loop}_lockup_time_s"] for r in sel], s=14,
+                           color=_COLORS.get(loop), label=f"{loop} loop")
+        ax.set_xlabel("vehicle mass [t]")
+        ax.set_ylabel("lock-up time [s]")
+        ax.legend(loc="best")
+        fig.tight_layout()
+    return fig
+
+
+def robustness_section(st: Any, sc: Scenario, save: Callable[[Any, Figure, str], str], *,
+                       schedule: Any = None, n_samples: int = 24, seed: int = 0, workers: int = 1) -> Any:
+    """A report section: the schedule and the slip controller over sampled vehicles.
+
+    ``save(st, fig, name) -> relative path`` is the report's figure saver;
+    ``schedule`` the open-loop schedule (default the scenario's own).  Writes
+    ``figures/robustness_samples.csv`` and ``figures/robustness_summary.json``.
+    """
+    from ..output import csv_text
+    from ..powertrain import default_schedule
+    from ..robustness import draw_samples, evaluate_samples, sample_columns, setup_study, summarize
+    from .document import Figure as DocFigure
+    from .document import Para, Section, Table
+
+    sched = schedule or default_schedule(sc)
+    setup = setup_study(sc, sched)
+    rows = evaluate_samples(setup, draw_samples(sc, n_samples, seed), workers=workers)
+    summary = summarize(rows)
+    st.write_text("figures/robustness_samples.csv",
+                  csv_text({c: ["" if r[c] is None else r[c] for r in rows] for c in sample_columns()}))
+    st.write_json("figures/robustness_summary.json", summary)
+    sec = Section("Robustness: open loop vs closed-loop slip control", anchor="robustness")
+    d = setup.design
+    sec.add(Para(f"{n_samples} sampled vehicles (seed {seed}): mass, friction coefficient and its slip slope, "
+                 "engine torque, hydraulic lag and grade (see docs/robustness.md). Open loop: the schedule "
+                 f"sampled and held by the ECU every {1e3 * d.sample_time:.0f} ms. Closed loop: slip-speed "
+                 "tracking of a jerk-limited profile with feedforward learned on the nominal car, anti-windup, "
+                 "engine-speed protection and the valve's rate limit; it only knows the nominal car."))
+    hdr = ["loop", "failure rate", "no lock-up", "stall", "jerk", "thermal", "lock-up p05..p95 [s]",
+           "lock-up std [s]", "peak jerk median [m/s³]", "peak jerk p95 [m/s³]"]
+    body = []
+    for loop, v in summary["loops"].items():
+        lk, jk, fr = v["statistics"]["lockup_time_s"], v["statistics"]["peak_abs_jerk_m_s3"], v["failure_rates"]
+
+        def f(x: Any, fmt: str = "{:.3g}") -> str:
+            return "—" if x is None else fmt.format(x)
+
+        body.append([loop, f(v["failure_rate"], "{:.0%}"), *[f(fr[k], "{:.0%}") for k in
+                                                           ("no_lockup", "stall", "jerk", "thermal")],
+                     f"{f(lk['p05'])}..{f(lk['p95'])}", f(lk["std"]), f(jk["median"]), f(jk["p95"])])
+    sec.add(Table(hdr, body, "Failure rates and spread over the same samples."))
+    p1 = save(st, distribution_figure_of(rows, sc), "robustness_distributions")
+    sec.add(DocFigure(p1, "Distributions of the engagement metrics, open vs closed loop.",
+                      ["figures/robustness_samples.csv", "figures/robustness_summary.json"]))
+    p2 = save(st, _scatter_figure_of(rows), "robustness_lockup_vs_mass")
+    sec.add(DocFigure(p2, "Lock-up time vs vehicle mass.", ["figures/robustness_samples.csv"]))
+    return sec
