@@ -564,7 +564,11 @@ class Chain:
             G = np.array([self._row(self.clutches[j].a, self.clutches[j].b) for j in stuck])
             # lambda = (G M^-1 G^T)^-1 G M^-1 Q ; the Schur complement is numeric.
             S = (G * Minv) @ G.T
-            Sinv = np.linalg.inv(S)
+            # Redundant stuck constraints (two brakes on one inertia, a loop of
+            # clutches) make S singular; the torque split between them is then
+            # statically indeterminate and the pseudo-inverse picks the
+            # minimum-norm one (the accelerations are unique either way).
+            Sinv = np.linalg.inv(S) if np.linalg.matrix_rank(S) == len(S) else np.linalg.pinv(S)
             W = Sinv @ (G * Minv)  # lambda = W Q
             for r, j in enumerate(stuck):
                 lj = 0.0 * env.t

@@ -13,6 +13,8 @@ import casadi as ca
 import numpy as np
 import pytest
 from conftest import SHIPPED, ChainDrive, shipped
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dmu_control.chain import BACKWARD, CASADI, FORWARD, NUMPY, STUCK, ChainBuilder, Table1D
 from dmu_control.errors import ModelError, ScenarioError
@@ -418,6 +420,38 @@ def test_brake_reverses_without_sticking_when_torque_exceeds_capacity():
         assert e.t == pytest.approx(te, abs=1e-8)
 
 
+def _two_brakes():
+    b = ChainBuilder()
+    b.inertia("a", J=1.0)
+    b.torque("T", "a", lambda bk, env: 100.0 * env.t)
+    b.brake("b1", "a", normal_force=_const(100.0), mu=Table1D.constant(0.4), cgeo=1.0, peak=1.25)  # holds 50
+    b.brake("b2", "a", normal_force=_const(100.0), mu=Table1D.constant(0.2), cgeo=1.0, peak=1.25)  # holds 25
+    return b.build()
+
+
+def test_redundant_stuck_constraints_have_unique_accelerations():
+    """Two stuck brakes on one inertia, or a loop of stuck clutches: S is singular."""
+    ch = _two_brakes()
+    ev = ch.evaluate(NUMPY, 0.5, [0.0, 0.0], {}, [STUCK, STUCK])
+    assert float(ev["alpha"]["a"]) == pytest.approx(0.0, abs=1e-12)
+    assert float(ev["lam"]["b1"] + ev["lam"]["b2"]) == pytest.approx(50.0, rel=1e-12)
+    b = ChainBuilder()
+    for n in "xyz":
+        b.inertia(n, J=2.0)
+    b.torque("T", "x", _const(12.0))
+    for n, (p, q) in zip(("c1", "c2", "c3"), (("x", "y"), ("y", "z"), ("x", "z"))):
+        b.clutch(n, p, q, normal_force=_const(1e3), mu=Table1D.constant(0.1), cgeo=1.0)
+    loop = b.build()
+    ev = loop.evaluate(NUMPY, 0.0, [0.0] * 6, {}, [STUCK] * 3)
+    for n in "xyz":
+        assert float(ev["alpha"][n]) == pytest.approx(2.0, rel=1e-12)
+    # numpy and CasADi agree here too
+    x = ca.SX.sym("x", 6)
+    evc = loop.evaluate(CASADI, 0.0, x, {}, [STUCK] * 3)
+    f = ca.Function("f", [x], [ca.vertcat(*evc["xdot"])])
+    np.testing.assert_allclose(np.array(f(np.zeros(6))).ravel(), [float(v) for v in ev["xdot"]], atol=1e-12)
+
+
 # ---------------------------------------------------------------------------
 # Known simulator bugs (dmu_control/simulate.py, reported to the lead)
 # ---------------------------------------------------------------------------
@@ -442,3 +476,61 @@ def test_t_end_just_before_a_lockup():
     res = sim.run(t_lock - 1e-6)
     assert res.t[-1] == pytest.approx(t_lock - 1e-6, abs=1e-12)
     assert res.events == []
+
+
+# ---------------------------------------------------------------------------
+# Property test: random free chains of inertias and clutches
+# ---------------------------------------------------------------------------
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(2, 4).flatmap(lambda n: st.tuples(
+    st.lists(st.floats(0.1, 10.0), min_size=n, max_size=n),
+    st.lists(st.floats(-50.0, 50.0), min_size=n, max_size=n),
+    st.lists(st.tuples(st.floats(10.0, 500.0), st.floats(0.0, 0.3), st.floats(0.1, 1.0), st.floats(1.0, 1.5)),
+             min_size=n - 1, max_size=n - 1))))
+def test_random_clutch_chains_conserve_momentum_and_energy(spec):
+    """Only internal friction torques: angular momentum is conserved through every
+    lock-up and break-away, and the lost kinetic energy is the slip energy.
+
+    (Loops of clutches are left out: see the xfail test of redundant stuck constraints.)
+    """
+    J, w0, clutches = spec
+    J, w0 = np.array(J), np.array(w0)
+    n = len(J)
+    b = ChainBuilder()
+    for i in range(n):
+        b.inertia(f"i{i}", J=J[i], omega0=w0[i])
+    for i, (Fn, slope, cgeo, peak) in enumerate(clutches):
+        b.clutch(f"c{i}", f"i{i}", f"i{i + 1}", normal_force=_const(Fn),
+                 mu=Table1D((0.0, 10.0, 50.0), (0.1, 0.1 * (1 + slope), 0.1 * (1 + 2 * slope))), cgeo=cgeo,
+                 peak=peak)
+    res = Simulator(ChainDrive(b.build(), t_end=3.0, output_step=1e-2, rtol=1e-12)).run()
+    w = res.x[n:2 * n]
+    scale = np.abs(J * w0).sum() + 1e-3
+    np.testing.assert_allclose(J @ w, J @ w0, rtol=0, atol=1e-9 * scale + 1e-9)
+    ke = 0.5 * (J[:, None] * w**2).sum(axis=0)
+    slip = sum(v for v in res.energy.values())
+    # the integrator's absolute tolerance (here 1e-12) bounds the quadrature error of tiny energies
+    np.testing.assert_allclose(ke[0] - ke, slip, rtol=0, atol=1e-8 * ke[0] + 1e-10)
+    for k, v in res.energy.items():  # friction only dissipates
+        assert np.all(np.diff(v) >= -1e-9 * (ke[0] + 1e-3)), k
+    # in every sample the clutch modes agree with the slips
+    for j, c in enumerate(res.drive.chain.clutches):
+        ia, ib = int(c.a[1:]), int(c.b[1:])
+        s = w[ia] - w[ib]
+        m = res.modes[:, j]
+        assert np.all(np.abs(s[m == STUCK]) <= 1e-9 * (np.abs(w0).max() + 1))
+        assert np.all(s[m == FORWARD] >= -1e-9 * (np.abs(w0).max() + 1))
+        assert np.all(s[m == BACKWARD] <= 1e-9 * (np.abs(w0).max() + 1))
+
+
+@pytest.mark.xfail(strict=True, raises=np.linalg.LinAlgError,
+                   reason="simulate.py Simulator._project solves the singular Schur complement of redundant "
+                   "stuck constraints with np.linalg.solve (chain.evaluate already uses a pseudo-inverse)")
+def test_two_brakes_on_one_inertia_simulate():
+    res = Simulator(ChainDrive(_two_brakes(), t_end=2.0, output_step=1e-2)).run()
+    held = res.t < 0.25  # below either brake's static capacity
+    assert np.all(res.x[1, held] == 0.0)
+    assert res.x[1, -1] > 0.0
+    assert {e.element for e in res.events if e.mode == "forward"} == {"b1", "b2"}
