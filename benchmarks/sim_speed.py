@@ -43,19 +43,25 @@ def on_grid(res, key: str, grid: np.ndarray) -> np.ndarray:
     return res.y[key][idx]
 
 
+def sim_rtol(sim: Simulator, sc, rtol: float | None) -> float:
+    """The tolerance the timed simulator uses."""
+    return float(rtol or sc.simulation.rtol)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="railcar_laden")
     ap.add_argument("--runs", type=int, default=25, help="timed runs (>= 20)")
     ap.add_argument("--t-end", type=float, default=5.0)
     ap.add_argument("--dt", type=float, default=1e-5, help="RK4 reference step, s")
+    ap.add_argument("--rtol", type=float, default=None, help="integrator tolerance (default the scenario's)")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args(argv)
 
     sc = load(resolve(args.scenario))
     t0 = time.perf_counter()
     drive = build_drive(sc, "lamellar")
-    sim = Simulator(drive)
+    sim = Simulator(drive, rtol=args.rtol)
     t_build = time.perf_counter() - t0
     # first run: compiles the integrators of every visited mode (lazily)
     t0 = time.perf_counter()
@@ -86,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     out = {
         "scenario": args.scenario,
         "variant": "lamellar",
+        "rtol": sim_rtol(sim, sc, args.rtol),
         "t_end_s": args.t_end,
         "runs": len(times),
         "build_s": t_build,
@@ -109,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
     else:
-        print(f"scenario {args.scenario}, lamellar, {args.t_end:g} s start-up, {len(exact.t)} samples, "
+        print(f"scenario {args.scenario}, lamellar, {args.t_end:g} s start-up, rtol {out['rtol']:g}, "
+              f"{len(exact.t)} samples, "
               f"events {[(round(e.t, 4), e.element, e.mode) for e in exact.events]}")
         print(f"build (drive + Simulator): {1e3 * t_build:.1f} ms; first run (compiles modes): "
               f"{1e3 * t_first:.1f} ms")

@@ -561,15 +561,7 @@ class Chain:
         Minv = 1.0 / self.cluster_mass
         lam: dict[str, Any] = {}
         if stuck:
-            G = np.array([self._row(self.clutches[j].a, self.clutches[j].b) for j in stuck])
-            # lambda = (G M^-1 G^T)^-1 G M^-1 Q ; the Schur complement is numeric.
-            S = (G * Minv) @ G.T
-            # Redundant stuck constraints (two brakes on one inertia, a loop of
-            # clutches) make S singular; the torque split between them is then
-            # statically indeterminate and the pseudo-inverse picks the
-            # minimum-norm one (the accelerations are unique either way).
-            Sinv = np.linalg.inv(S) if np.linalg.matrix_rank(S) == len(S) else np.linalg.pinv(S)
-            W = Sinv @ (G * Minv)  # lambda = W Q
+            G, W = self._stuck_map(tuple(stuck))
             for r, j in enumerate(stuck):
                 lj = 0.0 * env.t
                 for c in range(nc):
@@ -599,6 +591,22 @@ class Chain:
             "cap": cap,
             "env": env,
         }
+
+    def _stuck_map(self, stuck: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """Rows ``G`` of the stuck clutches and ``W`` with ``lambda = W Q`` (numeric, cached per set)."""
+        cache = self.__dict__.setdefault("_stuck_cache", {})
+        if stuck not in cache:
+            Minv = 1.0 / self.cluster_mass
+            G = np.array([self._row(self.clutches[j].a, self.clutches[j].b) for j in stuck])
+            # lambda = (G M^-1 G^T)^-1 G M^-1 Q ; the Schur complement is numeric.
+            S = (G * Minv) @ G.T
+            # Redundant stuck constraints (two brakes on one inertia, a loop of
+            # clutches) make S singular; the torque split between them is then
+            # statically indeterminate and the pseudo-inverse picks the
+            # minimum-norm one (the accelerations are unique either way).
+            Sinv = np.linalg.inv(S) if np.linalg.matrix_rank(S) == len(S) else np.linalg.pinv(S)
+            cache[stuck] = (G, Sinv @ (G * Minv))
+        return cache[stuck]
 
     # -- energies ----------------------------------------------------------------
 
