@@ -253,3 +253,11 @@ def test_out_that_is_a_file_is_one_line_exit_2(tmp_path, capsys):
     assert main(["simulate", "railcar_laden", "--t-end", "0.5", "--out", str(f / "sub")]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "not a folder" in err
+
+
+def test_pressure_with_the_flexible_clutch_is_rejected(tmp_path, capsys):
+    f = tmp_path / "p.csv"
+    f.write_text("t_s,p_bar\n0,1\n1,5\n")
+    out = _prepopulated(tmp_path)
+    _assert_rejected(capsys, ["simulate", "railcar_laden", "--clutch", "flexible", "--pressure", str(f), "--out",
+                              str(out)], out, where="command line", key="--pressure", reasons=["flexible"])

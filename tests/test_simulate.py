@@ -231,3 +231,11 @@ def _on_grid(res, key, grid):
     idx = np.searchsorted(t, grid)
     assert np.all(t[idx] == grid)
     return res.y[key][idx]
+
+
+@pytest.mark.parametrize("gear", [2, 3])
+def test_energy_balance_in_other_gears(gear):
+    sc = shipped("railcar_laden")
+    res = Simulator(build_drive(sc, "lamellar", gear=gear)).run(3.0)
+    assert energy_balance(res)["rel_error"] <= 1e-6
+    assert res.drive.gear == gear

@@ -11,7 +11,7 @@ from ..powertrain import VARIANTS, build_drive
 from ..provenance import provenance
 from ..schedule import read_csv
 from ..simulate import Simulator
-from ._common import add_scenario_arg, check_out_dir, load_scenario, positive_float, progress
+from ._common import add_scenario_arg, bad_cli, check_out_dir, load_scenario, positive_float, progress
 
 ORDER = 20
 
@@ -34,6 +34,8 @@ def run(args: argparse.Namespace) -> int:
     check_out_dir(args.out)
     sc = load_scenario(args)
     schedule = None
+    if args.pressure and args.clutch == "flexible":
+        raise bad_cli("--pressure", "the flexible clutch has no pressure input (use --clutch lamellar)")
     if args.pressure:
         schedule = read_csv(args.pressure, sc.clutch.max_pressure if sc.clutch else None)
     drive = build_drive(sc, args.clutch, schedule=schedule)
