@@ -534,3 +534,23 @@ def test_two_brakes_on_one_inertia_simulate():
     assert np.all(res.x[1, held] == 0.0)
     assert res.x[1, -1] > 0.0
     assert {e.element for e in res.events if e.mode == "forward"} == {"b1", "b2"}
+
+
+def test_readme_builder_example_runs():
+    """The README's two-inertia clutch example builds a chain that slips, then locks (closed form)."""
+    import re
+    from pathlib import Path
+
+    readme = Path(__file__).resolve().parent.parent / "README.md"
+    if not readme.exists():
+        pytest.skip("no README.md")
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", readme.read_text(encoding="utf-8"), re.DOTALL)
+              if "ChainBuilder" in b]
+    assert blocks, "README has no ChainBuilder example"
+    ns: dict = {}
+    exec(compile(blocks[0], "README.md", "exec"), ns)  # noqa: S102 - our own README
+    chain = ns["chain"]
+    assert chain.n_clusters == 2
+    res = Simulator(ChainDrive(chain, t_end=1.0, output_step=1e-3)).run()
+    # 2 kN x 0.1 x 1.2 m = 240 N m: slip 80 rad/s closes at 240/2 + 240/30 rad/s^2
+    assert res.lockup_time() == pytest.approx(80.0 / (240.0 / 2.0 + 240.0 / 30.0), abs=1e-9)
