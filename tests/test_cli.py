@@ -66,6 +66,13 @@ def test_simulate_writes_timeseries_metrics_and_figure(simulated):
     assert m["lockup_time_s"] == pytest.approx(res.lockup_time(), abs=1e-9)
     assert m["energy_balance_rel_error"] <= 1e-6
     assert m["clutch"] == "lamellar"
+    # the clutch mode column: forward until the lock-up row pair, stuck after it
+    with open(out / "timeseries.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    modes = [r["mode_clutch"] for r in rows]
+    k = modes.index("stuck")
+    assert set(modes[:k]) == {"forward"} and set(modes[k:]) == {"stuck"}
+    assert float(rows[k]["t_s"]) == float(rows[k - 1]["t_s"]) == pytest.approx(m["lockup_time_s"], abs=1e-9)
 
 
 def test_simulate_flexible_has_no_lockup(tmp_path):

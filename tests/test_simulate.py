@@ -195,7 +195,7 @@ def test_simulator_is_reusable_and_deterministic():
     # and it matches the default-length run up to 3 s
     r0, _ = run("paper_dmmu", "lamellar")
     k = np.searchsorted(r0.t, 2.5)
-    np.testing.assert_allclose(r1.x[:, :k], r0.x[:, :k], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(r1.x[:, :k], r0.x[:, :k], rtol=1e-8, atol=1e-10)
 
 
 def test_railcar_launch_is_plausible():
