@@ -142,7 +142,7 @@ def _scenario_with(old: str, new: str) -> str:
 
 SCENARIO_CASES = {
     "unknown key": (_scenario_with('idle_speed = "700 rpm"', 'idle_sped = "700 rpm"'),
-                    "engine.idle_sped", ["unknown key", "idle_speed"]),
+                    "engine.idle_sped", ["unknown key", "did you mean 'idle_speed'"]),
     "missing key": (_scenario_with('mass = "48 t"', ""), "vehicle.mass", ["missing"]),
     "wrong type": (_scenario_with("surfaces = 10 ", 'surfaces = "ten" '), "clutch.surfaces", ["integer"]),
     "NaN": (_scenario_with('inertia = "3.0 kg*m^2"', "inertia = nan"), "engine.inertia", ["not finite"]),

@@ -131,12 +131,12 @@ def _err(d) -> ScenarioError:
 def test_unknown_key_names_the_closest_valid_one():
     e = _err(_mutated(lambda d: d["engine"].update(idle_sped="700 rpm")))
     assert e.key == "engine.idle_sped"
-    assert "unknown key" in e.reason and "idle_speed" in e.reason
+    assert "unknown key" in e.reason and "did you mean 'idle_speed'" in e.reason
 
 
 def test_unknown_section_names_the_closest_valid_one():
     e = _err(_mutated(lambda d: d.update(vehicel={})))
-    assert e.key == "vehicel" and "vehicle" in e.reason
+    assert e.key == "vehicel" and "did you mean 'vehicle'" in e.reason
 
 
 def test_missing_key_and_section():
