@@ -76,6 +76,7 @@ def test_csv_tolerates_comments_blank_lines_extra_columns_and_column_order(tmp_p
     ("t_s,p_bar\n0,1\n1,x\n", "line 3", "not a number"),
     ("t_s,p_bar\n0,1\n1,2,3\n", "line 3", "fields"),
     ("t_s,p_bar\n0,1\n1,2\n0.5,3\n", "line 4", "strictly increasing"),
+    ("t_s,p_bar\n0,1\n1,2\n1,3\n", "line 4", "strictly increasing"),
     ("t_s,p_bar\n0,1\nnan,2\n", "line 3", "finite"),
     ("t_s,p_bar\n0,-1\n", "line 2", "negative"),
     ("t_s,p_bar\n0,1\n1,17\n", "line 3", "p_max"),
