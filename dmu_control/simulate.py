@@ -363,7 +363,9 @@ class Simulator:
         G = ch.constraint_rows(stuck)
         Minv = 1.0 / ch.cluster_mass
         w = x[nc:2 * nc]
-        lam = np.linalg.solve((G * Minv) @ G.T, G @ w)
+        # lstsq: redundant stuck constraints (two brakes on one inertia, clutch
+        # loops) make the Schur complement singular but the projection unique
+        lam = np.linalg.lstsq((G * Minv) @ G.T, G @ w, rcond=None)[0]
         x = x.copy()
         x[nc:2 * nc] = w - Minv * (G.T @ lam)
         return x
@@ -465,18 +467,17 @@ class Simulator:
             t_stop = min(t_end, next_sample) if controller is not None else t_end
             m = self.mode(modes)
             k = int(math.floor(t / h + 1e-9))
-            if t > k * h + 1e-12 * max(1.0, t):  # off grid after an event: step to the next grid point
+            off_grid = t > k * h + 1e-12 * max(1.0, t)
+            if off_grid or (k + 1) * h > t_stop + 1e-9 * h:
+                # off the grid after an event, or the stop (t_end, a sample) comes
+                # before the next grid point: one step of exactly the needed length
                 H = min((k + 1) * h, t_stop) - t
                 xf, dq = m.step()(t, x, H, self._uh)
                 T, X, Q = np.array([t + H]), xf[:, None], (q + dq)[:, None]
             else:
                 T, X, dQ = m.chunk()(t, x, self._uh)
-                keep = T <= t_stop + 1e-9 * h
-                if not keep.any():
-                    keep[0] = True
+                keep = T <= t_stop + 1e-9 * h  # samples past the stop are discarded, never relabelled
                 T, X, Q = T[keep], X[:, keep], q[:, None] + dQ[:, keep]
-                if T[-1] > t_stop:
-                    T[-1] = t_stop
             hit = None
             U = np.repeat(self._uh[:, None], len(T), axis=1)
             if self.chain.clutches:

@@ -453,12 +453,10 @@ def test_redundant_stuck_constraints_have_unique_accelerations():
 
 
 # ---------------------------------------------------------------------------
-# Known simulator bugs (dmu_control/simulate.py, reported to the lead)
+# End times off the output grid (regressions of two fixed simulator bugs)
 # ---------------------------------------------------------------------------
 
 
-@pytest.mark.xfail(strict=True, reason="simulate.py: when t_end is not a multiple of output_step the last "
-                   "chunk sample (the state at the next grid point) is relabelled t_end")
 def test_t_end_off_the_output_grid_ends_with_the_state_at_t_end():
     d = build_drive(shipped("paper_dmmu"), "lamellar")
     off = Simulator(d).run(0.0105)
@@ -467,9 +465,6 @@ def test_t_end_off_the_output_grid_ends_with_the_state_at_t_end():
     np.testing.assert_allclose(off.x[:, -1], ref.x[:, -1], rtol=1e-6)
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError,
-                   reason="simulate.py: an event between t_end and the next output grid point is bracketed "
-                   "with the clipped time t_end, and brentq raises 'f(a) and f(b) must have different signs'")
 def test_t_end_just_before_a_lockup():
     sim = Simulator(build_drive(shipped("paper_dmmu"), "lamellar"))
     t_lock = sim.run().lockup_time()
@@ -525,13 +520,11 @@ def test_random_clutch_chains_conserve_momentum_and_energy(spec):
         assert np.all(s[m == BACKWARD] <= 1e-9 * (np.abs(w0).max() + 1))
 
 
-@pytest.mark.xfail(strict=True, raises=np.linalg.LinAlgError,
-                   reason="simulate.py Simulator._project solves the singular Schur complement of redundant "
-                   "stuck constraints with np.linalg.solve (chain.evaluate already uses a pseudo-inverse)")
 def test_two_brakes_on_one_inertia_simulate():
     res = Simulator(ChainDrive(_two_brakes(), t_end=2.0, output_step=1e-2)).run()
     held = res.t < 0.25  # below either brake's static capacity
-    assert np.all(res.x[1, held] == 0.0)
+    # held to round-off: the min-norm split of redundant constraints is not bit-exact
+    assert np.all(np.abs(res.x[1, held]) <= 1e-12)
     assert res.x[1, -1] > 0.0
     assert {e.element for e in res.events if e.mode == "forward"} == {"b1", "b2"}
 
