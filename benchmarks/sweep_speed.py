@@ -9,7 +9,9 @@ building the CasADi functions and the CVODES integrators.  ``--loops``:
 of a schedule), ``open`` / ``closed`` (the ECU at 10 ms, open-loop schedule or
 slip controller; several comma-separated).  Both worker counts run in the same
 invocation on the same samples; the results must agree exactly.
-Other processes on the machine (e.g. other test runs) inflate the figures.
+Other processes on the machine (e.g. other test runs) inflate the wall-clock
+figures and hide the speed-up; the CPU time per sample (this process and its
+workers) and "CPU / wall" (the cores actually obtained) show how much.
 """
 
 from __future__ import annotations
@@ -41,10 +43,15 @@ def main() -> None:
     walls = {}
     rows = {}
     for w in (1, args.workers):
-        t0 = time.perf_counter()
+        c0, t0 = os.times(), time.perf_counter()
         rows[w] = evaluate_samples(setup, samples, workers=w)
         walls[w] = time.perf_counter() - t0
-        print(f"  {w} worker(s): {walls[w]:7.2f} s wall, {1e3 * walls[w] / args.samples:6.1f} ms per sample")
+        c1 = os.times()
+        cpu = (c1.user - c0.user) + (c1.system - c0.system) + (c1.children_user - c0.children_user) \
+            + (c1.children_system - c0.children_system)
+        print(f"  {w} worker(s): {walls[w]:7.2f} s wall, {1e3 * walls[w] / args.samples:6.1f} ms wall per sample, "
+              f"{1e3 * cpu / args.samples:6.1f} ms CPU per sample (CPU / wall = {cpu / walls[w]:.2f} cores; "
+              f"on {w} idle core(s): ~{cpu / w:.1f} s)")
     same = rows[1] == rows[args.workers]
     print(f"  speed-up {args.workers} vs 1 worker: {walls[1] / walls[args.workers]:.2f} x; identical results: {same}")
     s = summarize(rows[1], loops)

@@ -341,14 +341,16 @@ def make_controller(sc: Scenario, schedule: PressureSchedule | None = None,
     )
 
 
-def closed_loop_simulator(sc: Scenario, *, rtol: float | None = None,
-                          sample_time: float = SAMPLE_TIME) -> Simulator:
+def closed_loop_simulator(sc: Scenario, *, rtol: float | None = None, sample_time: float = SAMPLE_TIME,
+                          output_step: float | None = None) -> Simulator:
     """A simulator of the lamellar drive whose command ``p_cmd`` is held (set by an ECU).
 
     The integrator chunk is one sample long: with a controller each
-    integrator call ends at the next sample anyway.
+    integrator call ends at the next sample anyway.  ``output_step`` must
+    divide ``sample_time``.
     """
-    return Simulator(build_drive(sc, "lamellar"), held_inputs=("p_cmd",), rtol=rtol, chunk=sample_time)
+    return Simulator(build_drive(sc, "lamellar"), held_inputs=("p_cmd",), rtol=rtol, chunk=sample_time,
+                     output_step=output_step)
 
 
 def run_closed_loop(sim: Simulator, ctrl: Any, t_end: float | None = None) -> SimulationResult:
@@ -359,7 +361,7 @@ def run_closed_loop(sim: Simulator, ctrl: Any, t_end: float | None = None) -> Si
 
 def learn_feedforward(sc: Scenario, schedule: PressureSchedule | None = None,
                       design: ControllerDesign = ControllerDesign(), *, rtol: float | None = None,
-                      t_end: float | None = None) -> PressureSchedule:
+                      t_end: float | None = None, output_step: float | None = None) -> PressureSchedule:
     """Feedforward learned on the nominal model (``design.ff_iterations`` closed-loop runs).
 
     Each iteration runs the closed loop on the nominal scenario and takes the
@@ -368,7 +370,7 @@ def learn_feedforward(sc: Scenario, schedule: PressureSchedule | None = None,
     ff = schedule or default_schedule(sc)
     if design.ff_iterations <= 0:
         return ff
-    sim = closed_loop_simulator(sc, rtol=rtol, sample_time=design.sample_time)
+    sim = closed_loop_simulator(sc, rtol=rtol, sample_time=design.sample_time, output_step=output_step)
     for _ in range(design.ff_iterations):
         ctrl = make_controller(sc, schedule, design, feedforward=ff)
         res = run_closed_loop(sim, ctrl, t_end)

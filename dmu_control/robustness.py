@@ -100,7 +100,8 @@ def draw_samples(sc: Scenario, n: int, seed: int, spec: Uncertainty = Uncertaint
     m0 = sc.vehicle.mass
 
     def lin(x: float, r: tuple[float, float]) -> float:
-        return r[0] + (r[1] - r[0]) * x
+        # plain floats: numpy scalars reaching CasADi expressions take numpy's slow ufunc dispatch
+        return float(r[0] + (r[1] - r[0]) * float(x))
 
     out = []
     for row in u:
@@ -109,7 +110,8 @@ def draw_samples(sc: Scenario, n: int, seed: int, spec: Uncertainty = Uncertaint
             "mu_factor": lin(row[1], spec.mu_factor),
             "mu_slope_factor": lin(row[2], spec.mu_slope_factor),
             "engine_torque_factor": lin(row[3], spec.engine_torque_factor),
-            "lag_factor": math.exp(lin(row[4], (math.log(spec.lag_factor[0]), math.log(spec.lag_factor[1])))),
+            "lag_factor": float(math.exp(lin(row[4], (math.log(spec.lag_factor[0]),
+                                                      math.log(spec.lag_factor[1]))))),
             "grade": lin(row[5], spec.grade),
         })
     return out
@@ -172,6 +174,12 @@ def engagement_metrics(res: SimulationResult, sc: Scenario, criteria: Criteria =
     }
 
 
+#: Integrator tolerance of study runs: lock-up times agree with 1e-10 runs to ~2e-5 s.
+STUDY_RTOL = 1e-6
+#: Output step of study runs, s (the peak jerk of the ~19 Hz lock-up ringing is resolved to < 1 %).
+STUDY_OUTPUT_STEP = 0.002
+
+
 @dataclass(frozen=True)
 class StudySetup:
     """Everything a worker needs to evaluate samples (picklable, built once in the parent)."""
@@ -182,14 +190,21 @@ class StudySetup:
     design: ControllerDesign = ControllerDesign()
     criteria: Criteria = Criteria()
     loops: tuple[str, ...] = LOOPS
-    rtol: float = 1e-7
+    rtol: float = STUDY_RTOL
+    output_step: float = STUDY_OUTPUT_STEP
+
+    def t_end(self, sc: Scenario) -> float:
+        """Simulated time: up to ``t_max`` plus the jerk window (nothing later is judged)."""
+        return min(sc.simulation.t_end, self.criteria.t_max_of(sc) + self.criteria.window)
 
 
 def setup_study(sc: Scenario, schedule: PressureSchedule, *, design: ControllerDesign = ControllerDesign(),
-                criteria: Criteria = Criteria(), loops: Sequence[str] = LOOPS, rtol: float = 1e-7) -> StudySetup:
+                criteria: Criteria = Criteria(), loops: Sequence[str] = LOOPS, rtol: float = STUDY_RTOL,
+                output_step: float = STUDY_OUTPUT_STEP) -> StudySetup:
     """Learn the feedforward on the nominal scenario (only when the closed loop is evaluated)."""
-    ff = learn_feedforward(sc, schedule, design, rtol=rtol) if "closed" in loops else schedule
-    return StudySetup(sc, schedule, ff, design, criteria, tuple(loops), rtol)
+    ff = (learn_feedforward(sc, schedule, design, rtol=rtol, output_step=output_step)
+          if "closed" in loops else schedule)
+    return StudySetup(sc, schedule, ff, design, criteria, tuple(loops), rtol, output_step)
 
 
 def evaluate_sample(setup: StudySetup, sample: dict[str, float]) -> dict[str, Any]:
@@ -201,7 +216,9 @@ def evaluate_sample(setup: StudySetup, sample: dict[str, float]) -> dict[str, An
     sc = apply_sample(setup.scenario, sample)
     row: dict[str, Any] = dict(sample)
     ecu = [loop for loop in setup.loops if loop != "schedule"]
-    sim = closed_loop_simulator(sc, rtol=setup.rtol, sample_time=setup.design.sample_time) if ecu else None
+    sim = (closed_loop_simulator(sc, rtol=setup.rtol, sample_time=setup.design.sample_time,
+                                 output_step=setup.output_step) if ecu else None)
+    t_end = setup.t_end(sc)
     ctrls: dict[str, Callable[[], Any]] = {
         "open": lambda: SchedulePlayer(setup.schedule, setup.design.sample_time, sc.hydraulics.dead_time),
         # the controller knows only the nominal car
@@ -210,9 +227,10 @@ def evaluate_sample(setup: StudySetup, sample: dict[str, float]) -> dict[str, An
     for loop in setup.loops:
         try:
             if loop == "schedule":  # the continuous schedule, no ECU: the cheapest evaluation
-                res = Simulator(build_drive(sc, "lamellar", schedule=setup.schedule), rtol=setup.rtol).run()
+                res = Simulator(build_drive(sc, "lamellar", schedule=setup.schedule), rtol=setup.rtol,
+                                output_step=setup.output_step).run(t_end)
             else:
-                res = run_closed_loop(sim, ctrls[loop]())
+                res = run_closed_loop(sim, ctrls[loop](), t_end)
             m = engagement_metrics(res, sc, setup.criteria)
         except Exception as exc:  # recorded, not fatal: one sample must not end a study
             m = {k: None for k in METRIC_COLUMNS}
