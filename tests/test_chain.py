@@ -483,14 +483,16 @@ def test_t_end_just_before_a_lockup():
     st.lists(st.floats(0.1, 10.0), min_size=n, max_size=n),
     st.lists(st.floats(-50.0, 50.0), min_size=n, max_size=n),
     st.lists(st.tuples(st.floats(10.0, 500.0), st.floats(0.0, 0.3), st.floats(0.1, 1.0), st.floats(1.0, 1.5)),
-             min_size=n - 1, max_size=n - 1))))
+             min_size=n - 1, max_size=n - 1),
+    st.booleans())))
 def test_random_clutch_chains_conserve_momentum_and_energy(spec):
     """Only internal friction torques: angular momentum is conserved through every
     lock-up and break-away, and the lost kinetic energy is the slip energy.
 
-    (Loops of clutches are left out: see the xfail test of redundant stuck constraints.)
+    ``cross`` adds a clutch from the first to the last inertia: a loop whose
+    stuck constraints become redundant when everything locks.
     """
-    J, w0, clutches = spec
+    J, w0, clutches, cross = spec
     J, w0 = np.array(J), np.array(w0)
     n = len(J)
     b = ChainBuilder()
@@ -500,6 +502,8 @@ def test_random_clutch_chains_conserve_momentum_and_energy(spec):
         b.clutch(f"c{i}", f"i{i}", f"i{i + 1}", normal_force=_const(Fn),
                  mu=Table1D((0.0, 10.0, 50.0), (0.1, 0.1 * (1 + slope), 0.1 * (1 + 2 * slope))), cgeo=cgeo,
                  peak=peak)
+    if cross and n > 2:
+        b.clutch("x", "i0", f"i{n - 1}", normal_force=_const(50.0), mu=Table1D.constant(0.2), cgeo=0.5, peak=1.1)
     res = Simulator(ChainDrive(b.build(), t_end=3.0, output_step=1e-2, rtol=1e-12)).run()
     w = res.x[n:2 * n]
     scale = np.abs(J * w0).sum() + 1e-3
