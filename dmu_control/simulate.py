@@ -425,7 +425,9 @@ class Simulator:
         -------
         SimulationResult
         """
-        t_end = float(t_end or self.drive.scenario.simulation.t_end)
+        t_end = float(self.drive.scenario.simulation.t_end if t_end is None else t_end)
+        if not t_end > 0:
+            raise ValueError(f"t_end must be positive, got {t_end}")
         h = self.h
         self._uh = np.array([self.chain.inputs[n] for n in self.held], dtype=float)
         if u_held:

@@ -19,13 +19,20 @@ from collections.abc import Sequence
 from ..errors import EXIT_BUG, DmuError
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (no usage block): bad input is one line everywhere."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: command line: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every subcommand found in this package."""
     from .. import __version__
 
-    p = argparse.ArgumentParser(prog="dmu-control", description="Clutch engagement design for DMU railcars.")
+    p = _Parser(prog="dmu-control", description="Clutch engagement design for DMU railcars.")
     p.add_argument("--version", action="version", version=f"dmu-control {__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=_Parser)
     mods = []
     for info in pkgutil.iter_modules(__path__):
         if info.name.startswith("_"):
@@ -41,7 +48,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (0 ok, 1 bug, 2 bad input, 3 infeasible)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, argument errors: return the code, do not raise
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
     try:
         return int(args.func(args) or 0)
     except DmuError as exc:
