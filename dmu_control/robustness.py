@@ -23,8 +23,9 @@ schedule, sampled and held by the 10 ms ECU) and *closed loop*
 (:class:`~dmu_control.control_loop.SlipController`, whose feedforward is
 learned once on the nominal scenario).  Failure criteria per run:
 
-* ``no_lockup``: the clutch has not locked by ``t_max`` (default
-  ``simulation.t_end - 0.5 s``);
+* ``no_lockup``: the clutch has not locked by ``t_max`` (default the
+  design's longest engagement time ``optimization.t_max``, 6 s unless the
+  scenario says otherwise);
 * ``stall``: the engine speed fell below ``engine.stall_speed``;
 * ``jerk``: the peak |jerk| during the engagement (t = 0 to lock-up +
   ``window`` s, default 0.25 s, which covers the lock-up transient of the
@@ -49,7 +50,7 @@ from .control_loop import (ControllerDesign, SchedulePlayer, closed_loop_simulat
                            make_controller, run_closed_loop)
 from .metrics import compute_metrics
 from .powertrain import build_drive, default_schedule
-from .scenario import Scenario
+from .scenario import Optimization, Scenario
 from .schedule import PressureSchedule
 from .simulate import SimulationResult, Simulator
 from .units import RPM
@@ -89,7 +90,10 @@ class Criteria:
     jerk_fail_factor: float = 3.0
 
     def t_max_of(self, sc: Scenario) -> float:
-        return self.t_max if self.t_max is not None else max(sc.simulation.t_end - 0.5, 0.5 * sc.simulation.t_end)
+        """T_max: given, else the design's longest engagement time ``optimization.t_max``."""
+        if self.t_max is not None:
+            return self.t_max
+        return float((sc.optimization or Optimization()).t_max)
 
 
 def draw_samples(sc: Scenario, n: int, seed: int, spec: Uncertainty = Uncertainty()) -> list[dict[str, float]]:
@@ -195,7 +199,7 @@ class StudySetup:
 
     def t_end(self, sc: Scenario) -> float:
         """Simulated time: up to ``t_max`` plus the jerk window (nothing later is judged)."""
-        return min(sc.simulation.t_end, self.criteria.t_max_of(sc) + self.criteria.window)
+        return self.criteria.t_max_of(sc) + self.criteria.window
 
 
 def setup_study(sc: Scenario, schedule: PressureSchedule, *, design: ControllerDesign = ControllerDesign(),
