@@ -147,16 +147,15 @@ class Optimization:
                          check="ge0")
     w_time: float = _f("dimensionless", "cost weight of the engagement time, per s", default=0.0, check="ge0")
     t_max: float = _f("time", "longest allowed engagement time (slip phase) T_max", default=6.0, check="gt0")
-    settle_time: float = _f("time", "window after lock-up included in the cost and the replay", default=1.0,
+    settle_time: float = _f("time", "window after lock-up included in the cost and the replay", default=0.5,
                             check="gt0")
     stall_margin: float = _f("angular_speed", "engine speed kept above engine.stall_speed", default=10.47,
                              check="ge0")
     lockup_margin: float = _f("dimensionless", "static capacity held after lock-up over the peak full-load "
                               "torque (0.3 = 30 %)", default=0.3, check="ge0")
     intervals: int = _f("int", "N: control intervals of the slip phase", default=100, check="gt0")
-    settle_intervals: int = _f("int", "intervals of the post-lock-up window (0 = N/4)", default=0, check="ge0")
-    max_substep: float = _f("time", "largest RK4 sub-step (resolves the torsional modes)", default=4.0e-3,
-                            check="gt0")
+    settle_intervals: int = _f("int", "intervals of the post-lock-up window (0 = one per 20 ms)", default=0,
+                               check="ge0")
     solver: str = _f("str", "NLP solver", default="ipopt", choices=("ipopt", "fatrop"))
 
 

@@ -1,0 +1,130 @@
+"""``dmu-control optimize SCENARIO [--gear G] [--N N] [--w-jerk W] [--w-energy W] [--t-max S] --out DIR``."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from ..output import csv_text, staged_output
+from ..provenance import provenance
+from ..schedule import to_csv_text
+from ..units import BAR, RPM
+from ._common import add_scenario_arg, load_scenario, nonneg_float, positive_float, progress
+
+ORDER = 40
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("optimize", help="optimal clutch-pressure schedule (CasADi OCP), replay-validated: "
+                                        "schedule.csv, schedule.json, figures")
+    add_scenario_arg(p)
+    p.add_argument("--gear", type=int, default=None, help="gear (1-based; default the scenario's)")
+    p.add_argument("--N", type=int, default=None, metavar="N",
+                   help="control intervals of the slip phase (default optimization.intervals)")
+    p.add_argument("--w-jerk", type=nonneg_float("--w-jerk"), default=None,
+                   help="weight of the jerk^2 integral, per m^2/s^5 (default optimization.w_jerk)")
+    p.add_argument("--w-energy", type=nonneg_float("--w-energy"), default=None,
+                   help="weight of the slip energy, per kJ (default optimization.w_energy)")
+    p.add_argument("--w-time", type=nonneg_float("--w-time"), default=None,
+                   help="weight of the engagement time, per s (default optimization.w_time)")
+    p.add_argument("--t-max", type=positive_float("--t-max"), default=None,
+                   help="longest engagement time T_max, s (default optimization.t_max)")
+    p.add_argument("--solver", choices=("ipopt", "fatrop"), default=None,
+                   help="NLP solver (default optimization.solver)")
+    p.add_argument("--no-baseline", action="store_true", help="skip the best-linear-ramp grid search")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(func=run)
+
+
+def schedule_document(opt: Any, sc: Any, ramp: Any = None) -> dict[str, Any]:
+    """The ``schedule.json`` object (see docs/ocp.md)."""
+    from ..ocp import SUMMARY_KEYS
+
+    st = opt.stats
+    doc: dict[str, Any] = {
+        "status": st["status"], "success": st["success"], "solver": st["solver"], "N": st["N"],
+        "N_settle": st["N_settle"], "iterations": st["iterations"], "solve_time_s": st["solve_time_s"],
+        "build_time_s": st["build_time_s"], "gear": opt.result.drive.gear,
+    }
+    for k in SUMMARY_KEYS:
+        doc[k] = opt.metrics.get(k)
+    doc["replay"] = dict(opt.replay)
+    doc["validation"] = {k: v for k, v in opt.validation.items()}
+    if ramp is not None:
+        doc["baseline_ramp"] = {**ramp.metrics_summary, "rate_bar_s": ramp.rate_Pa_s / BAR,
+                                "offset_bar": ramp.offset_Pa / BAR}
+        rp, re = ramp.metrics_summary["peak_abs_jerk_m_s3"], ramp.metrics_summary["slip_energy_J"]
+        doc["improvement_over_ramp"] = {
+            "peak_abs_jerk_ratio": opt.replay["peak_abs_jerk_m_s3"] / rp if rp else None,
+            "rms_jerk_ratio": (opt.replay["rms_jerk_m_s3"] / ramp.metrics_summary["rms_jerk_m_s3"]
+                               if ramp.metrics_summary["rms_jerk_m_s3"] else None),
+            "slip_energy_ratio": opt.replay["slip_energy_J"] / re if re else None,
+        }
+    else:
+        doc["baseline_ramp"] = None
+    doc["weights"] = opt.weights.as_dict()
+    doc["cost"] = st["cost"]
+    doc["cost_terms"] = st["cost_terms"]
+    doc["active_constraints"] = list(opt.active_constraints)
+    doc["limits"] = {"t_max_s": st["t_max_s"], "settle_time_s": st["settle_time_s"],
+                     "min_engine_speed_rpm": (sc.engine.stall_speed + (sc.optimization.stall_margin
+                                                                       if sc.optimization else 10.47)) / RPM,
+                     "max_pressure_rate_bar_s": sc.clutch.max_pressure_rate / BAR,
+                     "max_pressure_bar": sc.clutch.max_pressure / BAR,
+                     "breakaway_pressure_bar": st["breakaway_pressure_bar"],
+                     "hold_pressure_bar": st["hold_pressure_bar"]}
+    prov = provenance(sc)
+    doc["scenario_hash"] = prov["scenario_hash"]
+    doc["versions"] = prov["versions"]
+    doc["provenance"] = prov
+    return doc
+
+
+def trajectory_columns(opt: Any) -> dict[str, Any]:
+    """OCP node values as ``trajectory.csv`` columns."""
+    tr = opt.trajectory
+    return {"t_s": tr["t"], "phase": [int(v) for v in tr["phase"]], "p_cmd_bar": tr["p_cmd"] / BAR,
+            "p_bar": tr["p"] / BAR, "n1_rpm": tr["w_engine"] / RPM, "slip_rad_s": tr["slip"],
+            "v_m_s": tr["v"], "a_m_s2": tr["a"], "jerk_m_s3": tr["jerk"], "P_slip_W": tr["P_slip"],
+            "Mc_Nm": tr["Mc"], "F_traction_N": tr["F_traction"]}
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..baselines import best_ramp
+    from ..errors import InputError
+    from ..ocp import optimize_schedule, weights_of
+    from ..report.figures import save
+    from ..report.ocp_figures import jerk_figure, pressure_figure, slip_power_figure, speeds_figure
+
+    sc = load_scenario(args)
+    if args.N is not None and args.N < 6:
+        raise InputError("command line", "--N", f"needs at least 6 intervals, got {args.N}")
+    w = weights_of(sc, args.w_jerk, args.w_energy, args.w_time)
+    progress(args, f"optimising {sc.name}, gear {args.gear or sc.gearbox.gear} ({w.as_dict()})")
+    opt = optimize_schedule(sc, args.gear, N=args.N, weights=w, t_max=args.t_max, solver=args.solver)
+    st = opt.stats
+    progress(args, f"{st['solver']}: {st['status']}, {st['iterations']} iterations, "
+             f"{st['solve_time_s']:.2f} s; replay confirms (slip energy within "
+             f"{100 * opt.validation['slip_energy_rel_error']:.3f} %, lock-up within "
+             f"{1e3 * abs(opt.validation['lockup_time_error_s']):.1f} ms)")
+    ramp = None
+    if not args.no_baseline:
+        progress(args, "grid search for the best linear ramp")
+        ramp = best_ramp(sc, args.gear, t_max=args.t_max)
+    with staged_output(args.out) as out:
+        out.write_text("schedule.csv", to_csv_text(opt.schedule))
+        out.write_json("schedule.json", schedule_document(opt, sc, ramp))
+        out.write_text("trajectory.csv", csv_text(trajectory_columns(opt)))
+        save(pressure_figure(opt, ramp), out.path("pressure"))
+        save(speeds_figure(opt, ramp), out.path("speeds"))
+        save(jerk_figure(opt, ramp), out.path("jerk"))
+        save(slip_power_figure(opt, ramp), out.path("slip_power"))
+    msg = (f"wrote {args.out}/schedule.csv, schedule.json, trajectory.csv and figures; lock-up at "
+           f"{opt.replay['engagement_time_s']:.3f} s, peak |jerk| {opt.replay['peak_abs_jerk_m_s3']:.3f} m/s^3, "
+           f"slip energy {opt.replay['slip_energy_J'] / 1e3:.1f} kJ")
+    if ramp is not None:
+        msg += (f" (best ramp: {ramp.metrics_summary['peak_abs_jerk_m_s3']:.3f} m/s^3, "
+                f"{ramp.metrics_summary['slip_energy_J'] / 1e3:.1f} kJ)")
+    progress(args, msg)
+    return 0

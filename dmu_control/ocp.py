@@ -1,0 +1,994 @@
+"""Optimal clutch-pressure schedule p(t) for the lamellar launch clutch (CasADi).
+
+The problem is formulated **by phases**, on the physical ``lamellar`` drive and
+with the one set of equations of :mod:`dmu_control.chain` (evaluated on CasADi
+symbols; no equation is re-typed here):
+
+1. *Slip phase* ``0 <= t <= T`` (``T`` free, ``T <= T_max``): clutch mode
+   ``FORWARD`` (slip >= 0, ``M_c`` = kinetic capacity of the actual pressure),
+   rolling-resistance brake ``FORWARD`` with the path constraint ``v >= 0``.
+   It ends at lock-up: ``slip(T) = 0`` and the no-lurch condition
+   ``d slip/dt (T) = 0`` (both clutch sides have the same acceleration, so the
+   transmitted torque does not jump when the clutch sticks).
+2. *Settle window* ``T <= t <= T + T_s`` (fixed length): clutch ``STUCK``.
+   The pressure no longer acts on the motion, but what the drive does after
+   lock-up (the torsional mode through the flexible coupling, the governor
+   taking over) is decided by the state at lock-up, so the jerk of this window
+   is part of the cost and the stuck torque must stay within the static
+   capacity.
+
+Break-away (why the problem starts where it does).  The car stands with the
+Davis term A acting as a stuck brake; while the clutch torque is below the
+break-away torque nothing moves on the output side.  The schedule therefore
+starts (t = 0, piston filled) at the *break-away pressure* ``p0`` whose
+clutch torque exactly balances the static resistance (the root of
+``a(p) = 0`` at rest, found with the same equations).  From there the brake
+is in mode ``FORWARD`` and ``v >= 0`` is a path constraint: with the
+pressure only allowed to rise from ``p0`` this is exactly what the stuck
+brake would do, and the simulator (stick-slip events) reproduces it.
+
+Decision variables (scaled to O(1..100): angles in rad, speeds in 10 rad/s,
+pressures in bar, energies in 100 kJ): the engagement time ``T``, the states
+at the nodes of both phases (multiple shooting, one RK4 integrator with
+sub-steps mapped over the intervals with ``F.map(N)``) and the command rate
+``dp_cmd/dt`` per interval.  The command ``p_cmd`` is a state, so the
+pressure is continuous, its rate bounded by ``clutch.max_pressure_rate``, and
+the exported schedule (piecewise linear) is *exactly* what the OCP used.  The
+actual pressure follows through the hydraulic lag of the drive.
+
+Cost::
+
+    w_jerk  * integral(jerk^2 dt)  over both phases       [m^2/s^5]
+  + w_energy * E_slip / 1 kJ
+  + w_time   * T / 1 s
+  + 1e-3 * integral((dp_cmd/dt / rate_max)^2 dt)           (regularisation)
+
+with the jerk exact from the dynamics, ``jerk = (da/ds) s_dot``
+(``ca.jtimes``), not by differencing.
+
+Angles: the dynamics depend only on angle *differences* (no spring is grounded),
+so the engine cluster's angle is dropped and the others are measured relative to
+it; the coupling twist then is a state of size 0.05 rad instead of the
+difference of two 500 rad angles.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import brentq
+
+from .chain import CASADI, FORWARD, NUMPY, STUCK
+from .errors import EXIT_BUG, DmuError, InfeasibleDesign, ModelError
+from .metrics import compute_metrics
+from .powertrain import Drive, build_drive
+from .resistance import adhesion_limit
+from .scenario import Optimization, Scenario
+from .schedule import PressureSchedule
+from .simulate import SimulationResult, Simulator
+from .units import BAR, RPM
+
+SolverName = Literal["ipopt", "fatrop"]
+SOLVERS: tuple[str, ...] = ("ipopt", "fatrop")
+
+#: The metric keys reported side by side for the OCP prediction, the replay and the baselines.
+SUMMARY_KEYS: tuple[str, ...] = (
+    "engagement_time_s", "slip_energy_J", "peak_abs_jerk_m_s3", "rms_jerk_m_s3", "accel_step_at_lockup_m_s2",
+    "min_engine_speed_rpm", "adhesion_utilisation", "clutch_temperature_rise_K",
+)
+
+_REG = 1e-3  # weight of the rate regularisation (keeps the rate profile unique where the cost is flat)
+_KJ = 1e3
+
+
+class ReplayMismatch(DmuError):
+    """The simulator does not reproduce the optimum (a numerical failure): nothing is exported."""
+
+    exit_code = EXIT_BUG
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Cost weights: ``w_jerk`` per m^2/s^5, ``w_energy`` per kJ, ``w_time`` per s."""
+
+    w_jerk: float = 1.0
+    w_energy: float = 0.01
+    w_time: float = 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        return {"w_jerk": self.w_jerk, "w_energy": self.w_energy, "w_time": self.w_time}
+
+
+def settings(sc: Scenario) -> Optimization:
+    """The scenario's ``[optimization]`` section, or its defaults."""
+    return sc.optimization if sc.optimization is not None else Optimization()
+
+
+def weights_of(sc: Scenario, w_jerk: float | None = None, w_energy: float | None = None,
+               w_time: float | None = None) -> Weights:
+    """Weights from the scenario, overridden where given."""
+    o = settings(sc)
+    return Weights(o.w_jerk if w_jerk is None else float(w_jerk),
+                   o.w_energy if w_energy is None else float(w_energy),
+                   o.w_time if w_time is None else float(w_time))
+
+
+# --------------------------------------------------------------------------
+# Limits derived from the scenario
+# --------------------------------------------------------------------------
+
+
+def slip_energy_limit(sc: Scenario) -> float:
+    """Allowed slip energy per start, J: the lower of ``max_slip_energy`` and
+    ``thermal_mass * max_temperature_rise`` (inf when neither is given)."""
+    cl = sc.clutch
+    assert cl is not None
+    lims = []
+    if cl.max_slip_energy > 0:
+        lims.append(cl.max_slip_energy)
+    if cl.thermal_mass > 0 and cl.max_temperature_rise > 0:
+        lims.append(cl.thermal_mass * cl.max_temperature_rise)
+    return min(lims) if lims else math.inf
+
+
+def min_engine_speed(sc: Scenario) -> float:
+    """Engine speed the schedule must keep (stall speed + margin), rad/s."""
+    return sc.engine.stall_speed + settings(sc).stall_margin
+
+
+def _state_x(drive: Drive, p_clutch: float | None = None) -> np.ndarray:
+    chain = drive.chain
+    nd = 2 * chain.n_clusters + len(chain.aux)
+    x = chain.x0()[:nd].copy()
+    if p_clutch is not None and drive.names.get("pressure_state"):
+        x[2 * chain.n_clusters + [a.name for a in chain.aux].index("p_clutch")] = p_clutch
+    return x
+
+
+def breakaway_pressure(drive: Drive) -> float:
+    """Command pressure at which the standing car starts to move, Pa.
+
+    The root of the vehicle acceleration at rest in the sliding modes (the
+    same equations as everywhere); the kiss-point pressure when the car moves
+    off without any torque.
+
+    Raises
+    ------
+    InfeasibleDesign
+        When even ``p_max`` cannot overcome the break-away resistance.
+    """
+    sc = drive.scenario
+    cl = sc.clutch
+    assert cl is not None
+    modes = [FORWARD] * len(drive.chain.clutches)
+
+    def acc(p: float) -> float:
+        ev = drive.chain.evaluate(NUMPY, 0.0, list(_state_x(drive, p)), {"p_cmd": p}, modes)
+        return float(drive.outputs(NUMPY, ev)["a"])
+
+    if acc(cl.kiss_pressure) >= 0.0:
+        return cl.kiss_pressure
+    if acc(cl.max_pressure) <= 0.0:
+        raise InfeasibleDesign(f"{sc.name}: the clutch cannot move the car even at p_max = "
+                               f"{cl.max_pressure / BAR:g} bar (break-away resistance too high); use a lower gear")
+    return float(brentq(acc, cl.kiss_pressure, cl.max_pressure, xtol=1e-6, rtol=1e-12))
+
+
+def hold_pressure(drive: Drive) -> float:
+    """Command held after lock-up, Pa: static capacity ``(1 + lockup_margin)``
+    times the peak full-load torque, at most ``p_max``."""
+    sc = drive.scenario
+    cl = sc.clutch
+    assert cl is not None
+    need = (1.0 + settings(sc).lockup_margin) * max(sc.engine.full_load_torque)
+    modes = [STUCK] * len(drive.chain.clutches)
+
+    def cap(p: float) -> float:
+        ev = drive.chain.evaluate(NUMPY, 0.0, list(_state_x(drive, p)), {"p_cmd": p}, modes)
+        return float(ev["cap"]["clutch"])
+
+    c1, c2 = cap(cl.max_pressure), cap(cl.kiss_pressure)
+    if c1 <= need:
+        return cl.max_pressure
+    # the static capacity is linear in the pressure above the kiss point
+    return cl.kiss_pressure + (need - c2) / (c1 - c2) * (cl.max_pressure - cl.kiss_pressure)
+
+
+def schedule_with_continuation(drive: Drive, t: Sequence[float], p: Sequence[float]) -> PressureSchedule:
+    """Slip-phase command samples plus the post-lock-up rise to the hold pressure at the rate limit."""
+    sc = drive.scenario
+    cl = sc.clutch
+    assert cl is not None
+    ts, ps = [float(v) for v in t], [float(v) for v in p]
+    ph = hold_pressure(drive)
+    rate = cl.max_pressure_rate if cl.max_pressure_rate > 0 else math.inf
+    if ph > ps[-1] * (1 + 1e-9) + 1.0:
+        ts.append(ts[-1] + (ph - ps[-1]) / rate if math.isfinite(rate) else ts[-1] + 1e-3)
+        ps.append(ph)
+    return PressureSchedule(tuple(ts), tuple(ps))
+
+
+# --------------------------------------------------------------------------
+# The model in OCP coordinates
+# --------------------------------------------------------------------------
+
+
+@dataclass
+class _Layout:
+    nc: int
+    ref: int
+    rel: list[int]
+    na: int
+    nz: int
+    i_om: int
+    i_aux: int
+    i_pc: int
+    i_E: int
+    i_J: int
+    names: list[str]
+    scale: np.ndarray
+
+
+def _layout(drive: Drive) -> _Layout:
+    ch = drive.chain
+    for s in ch.springs:
+        if s.b is None and s.k > 0:
+            raise ModelError(f"spring {s.name!r} is grounded: the OCP's relative angles need a free chain")
+    nc, na = ch.n_clusters, len(ch.aux)
+    ref = ch.cluster_of[ch.inertia_index(drive.names["engine"] or "engine")]
+    # only clusters joined by a spring need an angle (the others' angles act on nothing)
+    sprung = set()
+    for s in ch.springs:
+        if s.k > 0:
+            for n in (s.a, s.b):
+                if n is not None:
+                    sprung.add(ch.cluster_of[ch.inertia_index(n)])
+    rel = [c for c in range(nc) if c != ref and c in sprung]
+    names = [f"phi_rel:{ch.inertias[ch.cluster_ref[c]].name}" for c in rel]
+    names += [f"omega:{ch.inertias[ch.cluster_ref[c]].name}" for c in range(nc)]
+    names += [f"z:{a.name}" for a in ch.aux]
+    names += ["p_cmd", "E_slip", "J_jerk"]
+    scale = []
+    for n in names:
+        if n.startswith("phi_rel"):
+            scale.append(0.1)
+        elif n.startswith("omega"):
+            scale.append(10.0)
+        elif n in ("z:p_clutch", "p_cmd"):
+            scale.append(BAR)
+        elif n == "E_slip":
+            scale.append(100 * _KJ)
+        else:
+            scale.append(1.0)
+    i_om = len(rel)
+    i_aux = len(rel) + nc
+    i_pc = i_aux + na
+    return _Layout(nc, ref, rel, na, len(names), i_om, i_aux, i_pc, i_pc + 1, i_pc + 2, names, np.array(scale))
+
+
+#: Rows of the model's output vector.
+_OUT = ("slip", "slip_dot", "w_engine", "v", "F_traction", "adhesion", "lam", "cap", "a", "jerk", "P_slip", "Mc",
+        "p", "p_cmd")
+
+
+def _model(drive: Drive, L: _Layout, modes: Sequence[int]) -> tuple[ca.Function, ca.Function]:
+    """``f(s, u) -> s_dot`` and ``out(s, u) -> _OUT`` in the given clutch modes (SX)."""
+    ch = drive.chain
+    s = ca.SX.sym("s", L.nz)
+    u = ca.SX.sym("u")
+    phi_c = [0.0 * s[0]] * L.nc
+    for j, c in enumerate(L.rel):
+        phi_c[c] = s[j]
+    om = [s[L.i_om + c] for c in range(L.nc)]
+    aux = [s[L.i_aux + i] for i in range(L.na)]
+    x = [*phi_c, *om, *aux]
+    ev = ch.evaluate(CASADI, 0.0, x, {"p_cmd": s[L.i_pc]}, modes)
+    outs = drive.outputs(CASADI, ev)
+    xd = ev["xdot"]
+    nd = 2 * L.nc + L.na
+    clutch = next(c for c in ch.clutches if c.name == "clutch")
+    e_slip = xd[nd + ch.energy_keys.index("D:clutch")]
+    sdot = [om[c] - om[L.ref] for c in L.rel] + [xd[L.nc + c] for c in range(L.nc)]
+    sdot += [xd[2 * L.nc + i] for i in range(L.na)] + [u, e_slip]
+    a = outs["a"]
+    sdot_noj = ca.vertcat(*sdot, 0.0)
+    jerk = ca.jtimes(a, s, sdot_noj) + ca.jacobian(a, u) * 0.0  # a never depends on u directly here
+    if ca.depends_on(a, u):  # pragma: no cover - only without a pressure state
+        raise ModelError("unexpected direct feed-through of the rate control")
+    sdot_full = ca.vertcat(*sdot, jerk**2)
+    stuck = modes[[c.name for c in ch.clutches].index("clutch")] == STUCK
+    lam = ev["lam"]["clutch"] if stuck else 0.0 * s[0]
+    v = outs["v"]
+    out = ca.vertcat(outs["slip"], ev["alpha"][clutch.a] - ev["alpha"][clutch.b], om[L.ref], v,
+                     outs["F_traction"], adhesion_limit(drive.scenario.vehicle, v), lam, ev["cap"]["clutch"], a,
+                     jerk, outs["P_slip"], outs["Mc"], outs["p"], outs["p_cmd"])
+    return ca.Function("f", [s, u], [sdot_full]), ca.Function("out", [s, u], [out])
+
+
+def _collocation(f: ca.Function, nz: int, d: int) -> ca.Function:
+    """Radau IIA collocation of one interval (degree ``d``, L-stable: the stiff
+    engine-drum mode of the coupling does not force tiny steps).
+
+    ``G(z0, zc, u, h) -> (residuals (nz*d), z_end)`` with the collocation
+    states ``zc`` stacked point by point.
+    """
+    tau = [0.0, *ca.collocation_points(d, "radau")]
+    C = np.zeros((d + 1, d + 1))
+    D = np.zeros(d + 1)
+    for j in range(d + 1):
+        p = np.poly1d([1.0])
+        for r in range(d + 1):
+            if r != j:
+                p *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
+        D[j] = p(1.0)
+        dp = np.polyder(p)
+        for r in range(d + 1):
+            C[j, r] = dp(tau[r])
+    z0, zc, u, h = ca.SX.sym("z0", nz), ca.SX.sym("zc", nz * d), ca.SX.sym("u"), ca.SX.sym("h")
+    Z = [z0] + [zc[j * nz:(j + 1) * nz] for j in range(d)]
+    res = []
+    zend = D[0] * z0
+    for j in range(1, d + 1):
+        zp = C[0, j] * Z[0]
+        for r in range(1, d + 1):
+            zp = zp + C[r, j] * Z[r]
+        res.append(h * f(Z[j], u) - zp)
+        zend = zend + D[j] * Z[j]
+    return ca.Function("G", [z0, zc, u, h], [ca.vertcat(*res), zend])
+
+
+RADAU_TAU = {d: [0.0, *ca.collocation_points(d, "radau")] for d in (1, 2, 3, 4, 5)}
+
+
+# --------------------------------------------------------------------------
+# Results
+# --------------------------------------------------------------------------
+
+
+@dataclass
+class OptimalSchedule:
+    """An optimal schedule, its OCP prediction, its replay and the solver statistics.
+
+    Attributes
+    ----------
+    schedule : PressureSchedule
+        Commanded pressure including the post-lock-up continuation.
+    metrics : dict
+        OCP-predicted metrics (:data:`SUMMARY_KEYS`).
+    replay : dict
+        The same metrics from the event-exact replay.
+    replay_full : dict
+        :func:`compute_metrics` of the replay.
+    stats : dict
+        ``status``, ``success``, ``solver``, ``N``, ``iterations``,
+        ``solve_time_s``, ``build_time_s``, ``cost`` and its terms.
+    weights : Weights
+    active_constraints : list of str
+    trajectory : dict of ndarray
+        OCP node values (``t``, ``p_cmd``, ``p``, ``n1``, ``n2``, ``a``, ``jerk``, ``P_slip``, ...), SI.
+    result : SimulationResult
+        The replay.
+    validation : dict
+        Replay checks (relative slip-energy error, lock-up time error, limits).
+    """
+
+    schedule: PressureSchedule
+    metrics: dict[str, Any]
+    replay: dict[str, Any]
+    replay_full: dict[str, Any]
+    stats: dict[str, Any]
+    weights: Weights
+    active_constraints: list[str]
+    trajectory: dict[str, np.ndarray]
+    result: SimulationResult
+    validation: dict[str, Any] = field(default_factory=dict)
+    solution: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+
+def summary(m: dict[str, Any]) -> dict[str, Any]:
+    """The :data:`SUMMARY_KEYS` of a :func:`compute_metrics` dict (``engagement_time_s`` = lock-up time)."""
+    out = {k: m.get(k) for k in SUMMARY_KEYS}
+    out["engagement_time_s"] = m.get("lockup_time_s")
+    return out
+
+
+# --------------------------------------------------------------------------
+# The problem
+# --------------------------------------------------------------------------
+
+
+class PressureOCP:
+    """The pressure-schedule problem of one scenario and gear, built once, solved many times.
+
+    Parameters
+    ----------
+    sc : Scenario
+    gear : int, optional
+        Default the scenario's start-up gear.
+    N : int, optional
+        Intervals of the slip phase (default ``optimization.intervals``).
+    t_max : float, optional
+        Longest engagement time, s (default ``optimization.t_max``).
+    solver : {"ipopt", "fatrop"}, optional
+    energy_limit : float, optional
+        Slip-energy limit, J (default :func:`slip_energy_limit`).
+    objective : {"weighted", "time"}
+        ``time`` minimises T only (used to diagnose infeasible designs).
+    """
+
+    def __init__(self, sc: Scenario, gear: int | None = None, *, N: int | None = None,
+                 t_max: float | None = None, solver: str | None = None, energy_limit: float | None = None,
+                 objective: str = "weighted") -> None:
+        t_build = time.perf_counter()
+        o = settings(sc)
+        self.sc = sc
+        self.drive = build_drive(sc, "lamellar", gear)
+        if sc.clutch is None:  # pragma: no cover - build_drive checks
+            raise ModelError("no clutch")
+        cl = sc.clutch
+        self.gear = self.drive.gear
+        self.N = int(N or o.intervals)
+        self.N2 = int(o.settle_intervals or max(10, math.ceil(o.settle_time / 0.02)))
+        self.t_max = float(t_max or o.t_max)
+        self.T2 = float(o.settle_time)
+        self.solver_name = solver or o.solver
+        if self.solver_name not in SOLVERS:
+            raise ModelError(f"unknown NLP solver {self.solver_name!r} (use {', '.join(SOLVERS)})")
+        self.rate = cl.max_pressure_rate if cl.max_pressure_rate > 0 else (cl.max_pressure - cl.kiss_pressure) / 0.05
+        self.e_max = slip_energy_limit(sc) if energy_limit is None else float(energy_limit)
+        self.w_min = min_engine_speed(sc)
+        self.objective = objective
+        self.p0 = breakaway_pressure(self.drive)
+        self.p_hold = hold_pressure(self.drive)
+        L = self.L = _layout(self.drive)
+        ch = self.drive.chain
+        names = [c.name for c in ch.clutches]
+        m1 = [FORWARD] * len(names)
+        m2 = list(m1)
+        m2[names.index("clutch")] = STUCK
+        d = self.d = int(o.collocation_degree) if hasattr(o, "collocation_degree") else 3
+        f1, self.out1 = _model(self.drive, L, m1)
+        f2, self.out2 = _model(self.drive, L, m2)
+        G1, G2 = _collocation(f1, L.nz, d), _collocation(f2, L.nz, d)
+
+        N, N2, nz = self.N, self.N2, L.nz
+        self._sub_phases()
+        nph = len(self.n_ph)
+        blocks = [("T", nph, 1), ("Z1", nz, N + 1), ("C1", nz * d, N), ("U", 1, N), ("Z2", nz, N2),
+                  ("C2", nz * d, N2)]
+        self._blocks: dict[str, tuple[int, int, int]] = {}
+        off = 0
+        for name, r_, c_ in blocks:
+            self._blocks[name] = (off, r_, c_)
+            off += r_ * c_
+        self.n_w = off
+        w = ca.MX.sym("w", self.n_w)
+        wj, we, wt = ca.MX.sym("wj"), ca.MX.sym("we"), ca.MX.sym("wt")
+        sc_z = ca.DM(L.scale)
+        sc_c = ca.repmat(sc_z, d, 1)
+
+        def blk(name: str) -> Any:
+            o_, r_, c_ = self._blocks[name]
+            return ca.reshape(w[o_:o_ + r_ * c_], r_, c_)
+
+        Tph = blk("T")
+        T = ca.sum1(Tph)
+        A = np.zeros((nph, N))
+        k0 = 0
+        for i, n_i in enumerate(self.n_ph):
+            A[i, k0:k0 + n_i] = 1.0 / n_i
+            k0 += n_i
+        self._A = A
+        h1row = ca.mtimes(Tph.T, ca.DM(A))  # 1 x N interval lengths
+        Z1 = blk("Z1") * ca.repmat(sc_z, 1, N + 1)
+        C1 = blk("C1") * ca.repmat(sc_c, 1, N)
+        Us = blk("U")
+        U = Us * self.rate
+        Z2 = blk("Z2") * ca.repmat(sc_z, 1, N2)
+        C2 = blk("C2") * ca.repmat(sc_c, 1, N2)
+        h2 = self.T2 / N2
+        Z2f = ca.horzcat(Z1[:, N], Z2)
+        u2 = ca.DM.ones(1, N2) * self.rate  # after lock-up the command rises at the rate limit
+        r1, e1 = G1.map(N)(Z1[:, :N], C1, U, h1row)
+        r2, e2 = G2.map(N2)(Z2f[:, :N2], C2, u2, h2)
+        inv_c = 1.0 / sc_c
+        gap1 = ca.vertcat(r1 * ca.repmat(inv_c, 1, N), (e1 - Z1[:, 1:]) * ca.repmat(1.0 / sc_z, 1, N))
+        gap2 = ca.vertcat(r2 * ca.repmat(inv_c, 1, N2), (e2 - Z2f[:, 1:]) * ca.repmat(1.0 / sc_z, 1, N2))
+        Y1 = self.out1.map(N)(Z1[:, 1:], U)
+        Y2 = self.out2.map(N2)(Z2, u2)
+        yT = self.out1(Z1[:, N], U[N - 1])
+        r = {k: i for i, k in enumerate(_OUT)}
+        g, lbg, ubg, tags = [], [], [], []
+
+        def add(expr: Any, lo: float, hi: float, tag: str) -> None:
+            expr = ca.vec(expr)
+            g.append(expr)
+            lbg.append(np.full(expr.shape[0], lo))
+            ubg.append(np.full(expr.shape[0], hi))
+            tags.extend([tag] * expr.shape[0])
+
+        add(gap1, 0.0, 0.0, "dynamics")
+        add(gap2, 0.0, 0.0, "dynamics")
+        # slip within the mu-table segment of each sub-phase; equal to the breakpoint at its end
+        g.append(ca.vec(Y1[r["slip"], :]) / 10.0)
+        lbg.append(self._slip_lo / 10.0)
+        ubg.append(self._slip_hi / 10.0)
+        tags.extend(self._slip_tags)
+        add(Y1[r["v"], :], 0.0, math.inf, "vehicle speed >= 0")
+        add((Y1[r["w_engine"], :] - self.w_min) / 10.0, 0.0, math.inf, "engine speed >= stall + margin")
+        add((Y1[r["adhesion"], :] - Y1[r["F_traction"], :]) / 1e4, 0.0, math.inf, "traction <= adhesion")
+        add(yT[r["slip_dot"]] / 10.0, 0.0, 0.0, "no lurch: dslip/dt(T) = 0")
+        add((Y2[r["cap"], :] - Y2[r["lam"], :]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity")
+        add((Y2[r["cap"], :] + Y2[r["lam"], :]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity")
+        add((Y2[r["w_engine"], :] - self.w_min) / 10.0, 0.0, math.inf, "engine speed >= stall + margin")
+        add((Y2[r["adhesion"], :] - Y2[r["F_traction"], :]) / 1e4, 0.0, math.inf, "traction <= adhesion")
+        add(T, 0.0, self.t_max, "engagement time <= T_max")
+        self.g_tags = tags
+        self.lbg = np.concatenate(lbg)
+        self.ubg = np.concatenate(ubg)
+        Jjerk = Z2f[L.i_J, -1]
+        Eslip = Z1[L.i_E, N]
+        reg = _REG * ca.sum2(h1row * Us**2)
+        if objective == "time":
+            J = T + reg
+        else:
+            J = wj * Jjerk + we * Eslip / _KJ + wt * T + reg
+        self._terms = ca.Function("terms", [w], [Jjerk, Eslip, T, reg])
+        nlp = {"x": w, "f": J, "g": ca.vertcat(*g), "p": ca.vertcat(wj, we, wt)}
+        # bounds
+        lbx, ubx = np.full(self.n_w, -np.inf), np.full(self.n_w, np.inf)
+        oT = self._blocks["T"][0]
+        lbx[oT:oT + nph], ubx[oT:oT + nph] = 1e-3 * self.t_max, self.t_max
+        z0 = self._z_initial() / L.scale
+        lz = np.full((nz, N + 1), -np.inf)
+        uz = np.full((nz, N + 1), np.inf)
+        lz[L.i_pc, :], uz[L.i_pc, :] = cl.kiss_pressure / BAR, cl.max_pressure / BAR
+        lz[L.i_E, :], uz[L.i_E, :] = 0.0, self.e_max / L.scale[L.i_E]
+        lz[:, 0], uz[:, 0] = z0, z0
+        oZ = self._blocks["Z1"][0]
+        lbx[oZ:oZ + nz * (N + 1)], ubx[oZ:oZ + nz * (N + 1)] = lz.ravel(order="F"), uz.ravel(order="F")
+        oU = self._blocks["U"][0]
+        lbx[oU:oU + N], ubx[oU:oU + N] = -1.0, 1.0
+        self.lbx, self.ubx = lbx, ubx
+        self._Y = ca.Function("Y", [w], [Y1, Y2, yT, self.out2(Z1[:, N], self.rate)])
+        self._nlp = nlp
+        self._solvers: dict[bool, Any] = {}
+        self._solver(warm=False)
+        self.build_time_s = time.perf_counter() - t_build
+
+    # -- helpers ----------------------------------------------------------------
+
+    def _sub_phases(self) -> None:
+        """Split the slip phase at the breakpoints of the mu(slip) table.
+
+        Within a sub-phase the kinetic friction is one linear piece, so the
+        jerk (which contains dmu/dslip) is smooth; across a breakpoint it
+        jumps, which is physical but stalls a Newton method when a collocation
+        point sits on it.  The sub-phase ends are where the slip equals a
+        breakpoint (free times), exactly like the lock-up phase ends where it
+        is zero.
+        """
+        z0 = self._z_initial()
+        L = self.L
+        ch = self.drive.chain
+        clutch = next(c for c in ch.clutches if c.name == "clutch")
+        ev = ch.evaluate(NUMPY, 0.0, list(_state_x(self.drive, self.p0)), {"p_cmd": self.p0},
+                         [FORWARD] * len(ch.clutches))
+        slip0 = float(ev["slip"]["clutch"])
+        del z0, L
+        xs = sorted(clutch.mu.x)
+        inner = [b for b in xs if 0.0 < b < slip0 * (1 - 1e-3)]
+        above = [b for b in xs if b >= slip0 * (1 - 1e-3)]
+        bounds = [slip0, *sorted(inner, reverse=True), 0.0]
+        self.slip_bounds = bounds
+        n_sp = len(bounds) - 1
+        rng = np.array([bounds[i] - bounds[i + 1] for i in range(n_sp)])
+        # intervals by slip range, but at least N/8 per sub-phase (the last one shapes the lock-up)
+        nmin = max(3, self.N // 8)
+        n = np.maximum(np.round(self.N * rng / rng.sum()).astype(int), nmin)
+        while n.sum() > self.N:
+            n[np.argmax(n)] -= 1
+        while n.sum() < self.N:
+            n[np.argmax(rng / n)] += 1
+        self.n_ph = [int(v) for v in n]
+        lo, hi, tg = [], [], []
+        top = above[0] if above else math.inf
+        for i, n_i in enumerate(self.n_ph):
+            for k in range(n_i):
+                last = k == n_i - 1
+                lo.append(bounds[i + 1])
+                hi.append(bounds[i + 1] if last else (top if i == 0 else bounds[i]))
+                if last and i == n_sp - 1:
+                    tg.append("lock-up: slip(T) = 0")
+                elif last:
+                    tg.append("sub-phase end: slip = mu breakpoint")
+                else:
+                    tg.append("slip >= 0")
+        self._slip_lo, self._slip_hi, self._slip_tags = np.array(lo), np.array(hi), tg
+
+    def node_times(self, Tph: Sequence[float]) -> np.ndarray:
+        """Node times of the slip phase for sub-phase durations ``Tph``."""
+        h = np.asarray(Tph, float) @ self._A
+        return np.concatenate([[0.0], np.cumsum(h)])
+
+    def _z_initial(self) -> np.ndarray:
+        L = self.L
+        x = _state_x(self.drive, self.p0)
+        z = np.zeros(L.nz)
+        for j, c in enumerate(L.rel):
+            z[j] = x[c] - x[L.ref]
+        z[L.i_om:L.i_om + L.nc] = x[L.nc:2 * L.nc]
+        z[L.i_aux:L.i_aux + L.na] = x[2 * L.nc:2 * L.nc + L.na]
+        z[L.i_pc] = self.p0
+        return z
+
+    def _solver(self, warm: bool) -> Any:
+        if warm in self._solvers:
+            return self._solvers[warm]
+        if self.solver_name == "ipopt":
+            io = {"print_level": 0, "sb": "yes", "tol": 1e-8, "acceptable_tol": 1e-5, "acceptable_iter": 10,
+                  "max_iter": 500,
+                  "linear_solver": "mumps", "mu_strategy": "adaptive"}
+            if warm:
+                io.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
+                           "warm_start_mult_bound_push": 1e-9, "warm_start_slack_bound_push": 1e-9,
+                           "mu_init": 1e-6, "mu_strategy": "monotone"})
+            opts = {"expand": True, "print_time": False, "ipopt": io}
+            S = ca.nlpsol("ocp", "ipopt", self._nlp, opts)
+        else:
+            opts = {"expand": True, "print_time": False, "structure_detection": "auto",
+                    "fatrop": {"print_level": 0, "tol": 1e-8, "max_iter": 500}}
+            S = ca.nlpsol("ocp", "fatrop", self._nlp, opts)
+        self._solvers[warm] = S
+        return S
+
+    def _get(self, w: np.ndarray, name: str) -> np.ndarray:
+        o_, r_, c_ = self._blocks[name]
+        return np.asarray(w, float).ravel()[o_:o_ + r_ * c_].reshape(c_, r_).T
+
+    def unpack(self, w: np.ndarray) -> dict[str, np.ndarray]:
+        """Physical values of a decision vector: ``T``, node states ``Z1``/``Z2``, ``U`` (Pa/s)."""
+        sc = self.L.scale[:, None]
+        Tph = self._get(w, "T")[:, 0]
+        return {"T": float(np.sum(Tph)), "T_phases": Tph, "t1": self.node_times(Tph), "Z1": self._get(w, "Z1") * sc,
+                "U": self._get(w, "U")[0] * self.rate, "Z2": self._get(w, "Z2") * sc}
+
+    def pack(self, parts: dict[str, np.ndarray]) -> np.ndarray:
+        """Decision vector from scaled blocks (inverse of :meth:`_get`)."""
+        w = np.zeros(self.n_w)
+        for name, (o_, r_, c_) in self._blocks.items():
+            w[o_:o_ + r_ * c_] = np.asarray(parts[name], float).reshape(r_, c_).T.ravel()
+        return w
+
+    def guess_from_simulation(self, res: SimulationResult, t_lock: float) -> np.ndarray:
+        """Decision vector sampled from a simulated (ramp) start-up that locks up at ``t_lock``."""
+        L, N, N2, d = self.L, self.N, self.N2, self.d
+        t = res.t
+        keep = np.concatenate([[True], np.diff(t) > 0])
+        t, X = t[keep], res.x[:, keep]
+        j2 = res.y["jerk"][keep] ** 2
+        cum = np.concatenate([[0.0], np.cumsum(0.5 * (j2[1:] + j2[:-1]) * np.diff(t))])
+
+        def states(tq: np.ndarray) -> np.ndarray:
+            Z = np.zeros((L.nz, len(tq)))
+            Xi = np.array([np.interp(tq, t, X[i]) for i in range(X.shape[0])])
+            for j, c in enumerate(L.rel):
+                Z[j] = Xi[c] - Xi[L.ref]
+            Z[L.i_om:L.i_om + L.nc] = Xi[L.nc:2 * L.nc]
+            Z[L.i_aux:L.i_aux + L.na] = Xi[2 * L.nc:2 * L.nc + L.na]
+            Z[L.i_pc] = np.interp(tq, t, res.y["p_cmd"][keep])
+            Z[L.i_E] = np.interp(tq, t, res.energy["D:clutch"][keep])
+            Z[L.i_J] = np.interp(tq, t, cum)
+            return Z / L.scale[:, None]
+
+        tau = np.array(RADAU_TAU[d][1:])
+        T = float(min(t_lock, self.t_max))
+        # sub-phase ends where the simulated slip passes the mu breakpoints
+        slip = res.y["slip"][keep]
+        ends = []
+        for b in self.slip_bounds[1:-1]:
+            idx = np.nonzero((slip <= b) & (t <= T))[0]
+            ends.append(float(t[idx[0]]) if idx.size else T * (len(ends) + 1) / len(self.slip_bounds))
+        ends.append(T)
+        Tph = np.maximum(np.diff(np.concatenate([[0.0], ends])), 1e-3 * self.t_max)
+        T = float(np.sum(Tph))
+        t1 = self.node_times(Tph)
+        h1 = np.diff(t1)
+        Z1 = states(t1)
+        Z1[:, 0] = self._z_initial() / L.scale
+        C1 = np.vstack([states(t1[:-1] + tj * h1) for tj in tau])
+        U = np.clip(np.diff(Z1[L.i_pc] * L.scale[L.i_pc]) / h1 / self.rate, -1.0, 1.0)
+        h2 = self.T2 / N2
+        t2 = T + np.linspace(0.0, self.T2, N2 + 1)
+        Z2 = states(t2[1:])
+        C2 = np.vstack([states(t2[:-1] + tj * h2) for tj in tau])
+        w = self.pack({"T": Tph[:, None], "Z1": Z1, "C1": C1, "U": U[None, :], "Z2": Z2, "C2": C2})
+        return np.clip(w, self.lbx, self.ubx)
+
+    def initial_guess(self) -> np.ndarray:
+        """A guess from a simulated linear ramp that locks up well within ``T_max``."""
+        from .baselines import guess_ramp
+
+        sched, res, t_lock = guess_ramp(self.drive, self.p0, self.p_hold, self.t_max, self.T2)
+        return self.guess_from_simulation(res, t_lock)
+
+    # -- solving ------------------------------------------------------------------
+
+    def solve(self, weights: Weights, w0: np.ndarray | None = None, lam_x0: np.ndarray | None = None,
+              lam_g0: np.ndarray | None = None) -> dict[str, Any]:
+        """Solve; a warm start when multipliers are given.
+
+        Returns
+        -------
+        dict
+            ``w``, ``lam_x``, ``lam_g``, ``f``, ``status``, ``success``,
+            ``iterations``, ``solve_time_s``, ``warm``.
+        """
+        warm = lam_g0 is not None and self.solver_name == "ipopt"
+        S = self._solver(warm)
+        if w0 is None:
+            w0 = self.initial_guess()
+        args: dict[str, Any] = {"x0": w0, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg,
+                                "p": [weights.w_jerk, weights.w_energy, weights.w_time]}
+        if warm:
+            args["lam_x0"], args["lam_g0"] = lam_x0, lam_g0
+        t0 = time.perf_counter()
+        r = S(**args)
+        dt = time.perf_counter() - t0
+        st = S.stats()
+        return {"w": np.array(r["x"]).ravel(), "lam_x": np.array(r["lam_x"]).ravel(),
+                "lam_g": np.array(r["lam_g"]).ravel(), "f": float(r["f"]),
+                "status": str(st.get("return_status", "")),
+                "success": bool(st.get("success", False)) or st.get("return_status") == "Solved_To_Acceptable_Level",
+                "iterations": int(st.get("iter_count", -1)), "solve_time_s": dt,
+                "t_wall_solver_s": float(st.get("t_wall_total", dt) or dt), "warm": warm}
+
+    # -- post-processing ------------------------------------------------------------
+
+    def trajectory(self, w: np.ndarray) -> dict[str, np.ndarray]:
+        """Node values of both phases (SI): ``t`` and the rows of the model outputs."""
+        d = self.unpack(w)
+        Y1, Y2, yT, y2T = (np.array(v) for v in self._Y(w))
+        T = d["T"]
+        t1 = d["t1"]
+        t2 = T + np.linspace(0.0, self.T2, self.N2 + 1)
+        y0 = np.array(self.out1(d["Z1"][:, 0], d["U"][0])).ravel()
+        Y1 = np.column_stack([y0, Y1])
+        Y2 = np.column_stack([np.array(y2T).ravel(), Y2])
+        out = {"t": np.concatenate([t1, t2]), "phase": np.concatenate([np.ones(self.N + 1), 2 * np.ones(self.N2 + 1)])}
+        for i, k in enumerate(_OUT):
+            out[k] = np.concatenate([Y1[i], Y2[i]])
+        out["a_before_lockup"] = np.array([float(np.array(yT).ravel()[_OUT.index("a")])])
+        out["E_slip"] = np.concatenate([d["Z1"][self.L.i_E], d["Z2"][self.L.i_E, :1].repeat(0),
+                                        np.full(self.N2 + 1, d["Z1"][self.L.i_E, -1])])
+        return out
+
+    def predicted_metrics(self, w: np.ndarray) -> dict[str, Any]:
+        """OCP-predicted metrics (:data:`SUMMARY_KEYS`) from the node values."""
+        tr = self.trajectory(w)
+        d = self.unpack(w)
+        T = d["T"]
+        Jj = float(d["Z2"][self.L.i_J, -1])
+        cl = self.sc.clutch
+        assert cl is not None
+        E = float(d["Z1"][self.L.i_E, -1])
+        a2 = tr["a"][self.N + 1]
+        util = float(np.max(np.abs(tr["F_traction"]) / tr["adhesion"]))
+        return {
+            "engagement_time_s": T,
+            "slip_energy_J": E,
+            "peak_abs_jerk_m_s3": float(np.max(np.abs(tr["jerk"]))),
+            "rms_jerk_m_s3": math.sqrt(max(Jj, 0.0) / (T + self.T2)),
+            "accel_step_at_lockup_m_s2": abs(float(a2 - tr["a_before_lockup"][0])),
+            "min_engine_speed_rpm": float(np.min(tr["w_engine"]) / RPM),
+            "adhesion_utilisation": util,
+            "clutch_temperature_rise_K": E / cl.thermal_mass if cl.thermal_mass > 0 else None,
+            "max_interval_s": float(np.max(np.diff(d["t1"]))),
+        }
+
+    def active_constraints(self, sol: dict[str, Any], tol: float = 1e-6) -> list[str]:
+        """Inequality constraints and bounds with non-zero multipliers at the optimum."""
+        out: list[str] = []
+        lg = sol["lam_g"]
+        for tag, lam, lo, hi in zip(self.g_tags, lg, self.lbg, self.ubg):
+            if lo != hi and abs(lam) > tol and tag not in out:
+                out.append(tag)
+        d = self.unpack(sol["w"])
+        lx = sol["lam_x"]
+        if np.any(np.abs(self._get(lx, "U")) > tol):
+            out.append("|dp/dt| <= max_pressure_rate")
+        Zl = self._get(lx, "Z1")[:, 1:]
+        if np.any(np.abs(Zl[self.L.i_pc]) > tol):
+            out.append("kiss pressure <= p <= p_max")
+        if np.any(np.abs(Zl[self.L.i_E]) > tol):
+            out.append("slip energy <= limit")
+        return out
+
+    def schedule(self, w: np.ndarray) -> PressureSchedule:
+        """The exported command: slip-phase nodes plus the post-lock-up continuation."""
+        d = self.unpack(w)
+        return schedule_with_continuation(self.drive, d["t1"], d["Z1"][self.L.i_pc])
+
+
+# --------------------------------------------------------------------------
+# Replay and the public entry points
+# --------------------------------------------------------------------------
+
+
+def replay(sc: Scenario, gear: int, schedule: PressureSchedule, t_end: float) -> SimulationResult:
+    """Simulate ``schedule`` on the lamellar drive with the event-exact simulator."""
+    drive = build_drive(sc, "lamellar", gear, schedule=schedule)
+    return Simulator(drive).run(t_end)
+
+
+def check_replay(ocp: PressureOCP, pred: dict[str, Any], res: SimulationResult, full: dict[str, Any],
+                 tol: float = 0.02) -> dict[str, Any]:
+    """Compare prediction and replay; the list ``failures`` is empty when the replay confirms the optimum."""
+    h = pred["max_interval_s"]
+    e_ocp, e_rep = pred["slip_energy_J"], full["slip_energy_J"]
+    lk = full["lockup_time_s"]
+    fails: list[str] = []
+    rel_e = abs(e_rep - e_ocp) / max(abs(e_ocp), 1.0)
+    if rel_e > tol:
+        fails.append(f"slip energy {e_rep / _KJ:.2f} kJ in the replay vs {e_ocp / _KJ:.2f} kJ predicted "
+                     f"({100 * rel_e:.1f} % > {100 * tol:g} %)")
+    dt = None if lk is None else lk - pred["engagement_time_s"]
+    if lk is None:
+        fails.append("the clutch does not lock up in the replay")
+    elif abs(dt) > h:
+        fails.append(f"lock-up at {lk:.4f} s in the replay vs {pred['engagement_time_s']:.4f} s predicted "
+                     f"(more than one interval, {h * 1e3:.1f} ms)")
+    later = [e for e in res.events if e.element == "clutch" and lk is not None and e.t > lk + 1e-9]
+    if later:
+        fails.append(f"the clutch slips again at {later[0].t:.3f} s after lock-up")
+    w_min = min_engine_speed(ocp.sc) / RPM
+    if full["min_engine_speed_rpm"] < w_min - 1.0:
+        fails.append(f"engine speed {full['min_engine_speed_rpm']:.0f} rpm below stall + margin {w_min:.0f} rpm")
+    if full["adhesion_utilisation"] > 1.0 + 1e-3:
+        fails.append(f"traction exceeds adhesion ({full['adhesion_utilisation']:.3f})")
+    if e_rep > ocp.e_max * (1 + 1e-3):
+        fails.append(f"slip energy {e_rep / _KJ:.1f} kJ above the limit {ocp.e_max / _KJ:.1f} kJ")
+    if float(np.min(res.y["v"])) < -1e-6:
+        fails.append("the car rolls backwards")
+    return {"slip_energy_rel_error": rel_e, "lockup_time_error_s": dt, "interval_s": h, "failures": fails,
+            "ok": not fails}
+
+
+def _diagnose(sc: Scenario, gear: int, N: int, t_max: float, solver: str) -> str:
+    """One line naming the binding limit(s) of an infeasible design and what would make it feasible."""
+    o = settings(sc)
+    t_big = 4.0 * t_max
+    parts: list[str] = []
+    try:
+        P = PressureOCP(sc, gear, N=max(40, N // 2), t_max=t_big, solver="ipopt", objective="time")
+        s = P.solve(Weights(0.0, 0.0, 1.0))
+        if s["success"]:
+            T = P.unpack(s["w"])["T"]
+            if T > t_max:
+                return (f"{sc.name}, gear {gear}: cannot lock up within t_max = {t_max:g} s without stalling or "
+                        f"exceeding the thermal limit; binding: engagement time; the shortest feasible t_max is "
+                        f"about {math.ceil(T * 10) / 10:g} s")
+        P2 = PressureOCP(sc, gear, N=max(40, N // 2), t_max=t_big, solver="ipopt", objective="time",
+                         energy_limit=math.inf)
+        s2 = P2.solve(Weights(0.0, 0.0, 1.0))
+        if s2["success"]:
+            E = P2.unpack(s2["w"])["Z1"][P2.L.i_E, -1]
+            parts.append(f"binding: slip energy / clutch temperature (needs about {E / _KJ:.0f} kJ, limit "
+                         f"{slip_energy_limit(sc) / _KJ:.0f} kJ)")
+        else:
+            parts.append(f"binding: engine stall margin ({(sc.engine.stall_speed + o.stall_margin) / RPM:.0f} rpm) "
+                         "or adhesion")
+    except InfeasibleDesign as exc:
+        return str(exc)
+    hint = f"; try a lower gear (1..{gear - 1})" if gear > 1 else "; a longer t_max or a lower engine load"
+    return (f"{sc.name}, gear {gear}: cannot lock up within t_max = {t_max:g} s; " + "; ".join(parts) + hint)
+
+
+def finish(ocp: PressureOCP, sol: dict[str, Any], weights: Weights, *, validate: bool = True,
+           build_time_s: float | None = None) -> OptimalSchedule:
+    """Replay a solution and assemble the :class:`OptimalSchedule` (raises on a failed replay)."""
+    w = sol["w"]
+    pred = ocp.predicted_metrics(w)
+    sched = ocp.schedule(w)
+    T = pred["engagement_time_s"]
+    res = replay(ocp.sc, ocp.gear, sched, T + ocp.T2)
+    full = compute_metrics(res)
+    rep = summary(full)
+    val = check_replay(ocp, pred, res, full)
+    terms = [float(v) for v in ocp._terms(w)]
+    stats = {"status": sol["status"], "success": sol["success"], "solver": ocp.solver_name, "N": ocp.N,
+             "N_settle": ocp.N2, "collocation": f"radau{ocp.d}", "iterations": sol["iterations"],
+             "solve_time_s": sol["solve_time_s"],
+             "build_time_s": ocp.build_time_s if build_time_s is None else build_time_s,
+             "warm_start": sol["warm"], "cost": sol["f"],
+             "cost_terms": {"jerk_integral_m2_s5": terms[0], "slip_energy_J": terms[1], "engagement_time_s": terms[2],
+                            "rate_regularisation": terms[3]},
+             "breakaway_pressure_bar": ocp.p0 / BAR, "hold_pressure_bar": ocp.p_hold / BAR,
+             "t_max_s": ocp.t_max, "settle_time_s": ocp.T2}
+    out = OptimalSchedule(sched, pred, rep, full, stats, weights, ocp.active_constraints(sol), ocp.trajectory(w),
+                          res, val, {"w": w, "lam_x": sol["lam_x"], "lam_g": sol["lam_g"]})
+    if validate and not val["ok"]:
+        raise ReplayMismatch(f"{ocp.sc.name}: the replay does not confirm the optimal schedule: "
+                             + "; ".join(val["failures"]) + " (nothing exported)")
+    return out
+
+
+def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = None,
+                      weights: Weights | None = None, t_max: float | None = None, solver: str | None = None,
+                      warm: OptimalSchedule | None = None, ocp: PressureOCP | None = None,
+                      validate: bool = True, energy_limit: float | None = None) -> OptimalSchedule:
+    """Optimal pressure schedule of a scenario, replay-validated.
+
+    Parameters
+    ----------
+    sc : Scenario
+    gear : int, optional
+        Default the scenario's start-up gear.
+    N : int, optional
+        Slip-phase intervals (default ``optimization.intervals``).
+    weights : Weights, optional
+        Default from the scenario (:func:`weights_of`).
+    t_max : float, optional
+        Longest engagement time, s.
+    solver : {"ipopt", "fatrop"}, optional
+    warm : OptimalSchedule, optional
+        A previous solution of the same problem size: warm start (primal and dual).
+    ocp : PressureOCP, optional
+        A built problem to reuse (sweeps).
+    validate : bool
+        Raise :class:`ReplayMismatch` when the replay disagrees.
+    energy_limit : float, optional
+        Slip-energy cap, J, tighter than the scenario's (e.g. a baseline's energy).
+
+    Returns
+    -------
+    OptimalSchedule
+
+    Raises
+    ------
+    InfeasibleDesign
+        One line naming the binding limit and what would make the design feasible.
+    ReplayMismatch
+        When the event-exact replay does not confirm the optimum.
+    """
+    weights = weights or weights_of(sc)
+    if ocp is None:
+        ocp = PressureOCP(sc, gear, N=N, t_max=t_max, solver=solver, energy_limit=energy_limit)
+    if warm is not None and warm.solution and len(warm.solution["w"]) == ocp.n_w:
+        sol = ocp.solve(weights, warm.solution["w"], warm.solution["lam_x"], warm.solution["lam_g"])
+    else:
+        sol = ocp.solve(weights)
+    if not sol["success"] and sol["warm"]:
+        sol = ocp.solve(weights)  # a warm start that fails gets a cold retry before anything is concluded
+    if not sol["success"]:
+        if "Infeasible" in sol["status"] or "Restoration" in sol["status"] or "Search_Direction" in sol["status"]:
+            raise InfeasibleDesign(_diagnose(sc, ocp.gear, ocp.N, ocp.t_max, ocp.solver_name))
+        raise ModelError(f"{sc.name}: the NLP solver stopped without an optimum ({sol['status']}, "
+                         f"{sol['iterations']} iterations)")
+    return finish(ocp, sol, weights, validate=validate)
+
+
+def pareto_front(sc: Scenario, gear: int | None = None, *, n_points: int = 12, N: int | None = None,
+                 w_energy: Sequence[float] | None = None, t_max: float | None = None, solver: str | None = None,
+                 progress: Callable[[int, int], None] | None = None) -> list[OptimalSchedule]:
+    """Jerk vs slip-energy trade-off: a warm-started sweep of ``w_energy`` at ``w_jerk = 1``.
+
+    Every point is replay-validated (:class:`ReplayMismatch` otherwise).
+    """
+    if w_energy is None:
+        w_energy = list(np.geomspace(1e-4, 10.0, n_points))
+    ocp = PressureOCP(sc, gear, N=N, t_max=t_max, solver=solver)
+    out: list[OptimalSchedule] = []
+    prev: OptimalSchedule | None = None
+    for i, we in enumerate(w_energy):
+        prev = optimize_schedule(sc, weights=Weights(1.0, float(we), 0.0), ocp=ocp, warm=prev)
+        out.append(prev)
+        if progress is not None:
+            progress(i + 1, len(w_energy))
+    return out
