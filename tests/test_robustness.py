@@ -115,7 +115,21 @@ def test_schedule_file_is_used(laden, schedule_csv):
     assert s.p_pa == pytest.approx(default_schedule(laden).p_pa, rel=1e-9)
 
 
-def test_cli_rejects_bad_sample_count(capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["robustness", "railcar_laden", "--samples", "0", "--out", "x"])
-    assert e.value.code == 2
+def test_cli_rejects_bad_sample_count(capsys, tmp_path):
+    assert main(["robustness", "railcar_laden", "--samples", "0", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "--samples must be >= 1" in err and not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_forty_samples_as_documented(laden):
+    """The study of docs/robustness.md section 4 (scenario ramp, 40 samples, seed 0)."""
+    setup = setup_study(laden, default_schedule(laden))
+    s = summarize(evaluate_samples(setup, draw_samples(laden, 40, 0), workers=2))
+    o, c = s["loops"]["open"], s["loops"]["closed"]
+    assert o["failure_rate"] == 1.0 and c["failure_rate"] <= 0.2
+    assert c["failure_rates"]["stall"] == 0.0 and c["failure_rates"]["no_lockup"] == 0.0
+    cmp = s["comparison"]
+    assert cmp["lockup_time_s_std_closed"] < 0.4 * cmp["lockup_time_s_std_open"]
+    assert cmp["peak_abs_jerk_m_s3_std_closed"] < 0.1 * cmp["peak_abs_jerk_m_s3_std_open"]
+    assert c["statistics"]["min_engine_speed_rpm"]["min"] > o["statistics"]["min_engine_speed_rpm"]["min"]
