@@ -202,3 +202,23 @@ kinds = ["modal"]
     f = [float(r["mode1_freq_hz"]) for r in rows]
     assert all(r["status"] == "ok" for r in rows)
     assert f[1] / f[0] == pytest.approx(2.0, rel=0.1)
+
+
+@pytest.mark.slow  # one OCP build and solve, 7..20 s; test_failing_point_is_recorded_... covers the path fast
+def test_infeasible_optimisation_point_is_recorded(tmp_path):
+    """An optimisation point that cannot lock up in 0.3 s fails with the OCP's diagnosis; the next point runs."""
+    pytest.importorskip("dmu_control.ocp")
+    sw = load_sweep(_write(tmp_path, """
+[sweep]
+kinds = ["optimisation", "modal"]
+[sweep.parameters]
+"optimization.t_max" = ["0.3 s"]
+"coupling.stiffness" = ["40 kN*m/rad", "80 kN*m/rad"]
+""", "opt.toml"))
+    # only the first point's OCP is infeasible-by-design; keep the test short by stopping there
+    with pytest.raises(Interrupted):
+        run_sweep(sw, tmp_path / "o", stop_after=1)
+    rec = json.loads(next((tmp_path / "o" / "points").glob("*.json")).read_text())
+    opt, modal = rec["rows"]
+    assert opt["status"] == "error" and opt["error"].startswith("InfeasibleDesign") and "t_max" in opt["error"]
+    assert modal["status"] == "ok" and modal["mode1_freq_hz"] > 0  # the point's other kind still ran
