@@ -41,13 +41,19 @@ from __future__ import annotations
 import dataclasses as dc
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from .control_loop import (ControllerDesign, SchedulePlayer, closed_loop_simulator, learn_feedforward,
-                           make_controller, run_closed_loop)
+from .control_loop import (
+    ControllerDesign,
+    SchedulePlayer,
+    closed_loop_simulator,
+    learn_feedforward,
+    make_controller,
+    run_closed_loop,
+)
 from .metrics import compute_metrics
 from .powertrain import build_drive, default_schedule
 from .scenario import Optimization, Scenario
@@ -191,8 +197,8 @@ class StudySetup:
     scenario: Scenario
     schedule: PressureSchedule
     feedforward: PressureSchedule
-    design: ControllerDesign = ControllerDesign()
-    criteria: Criteria = Criteria()
+    design: ControllerDesign = field(default_factory=ControllerDesign)
+    criteria: Criteria = field(default_factory=Criteria)
     loops: tuple[str, ...] = LOOPS
     rtol: float = STUDY_RTOL
     output_step: float = STUDY_OUTPUT_STEP
@@ -202,10 +208,12 @@ class StudySetup:
         return self.criteria.t_max_of(sc) + self.criteria.window
 
 
-def setup_study(sc: Scenario, schedule: PressureSchedule, *, design: ControllerDesign = ControllerDesign(),
-                criteria: Criteria = Criteria(), loops: Sequence[str] = LOOPS, rtol: float = STUDY_RTOL,
+def setup_study(sc: Scenario, schedule: PressureSchedule, *, design: ControllerDesign | None = None,
+                criteria: Criteria | None = None, loops: Sequence[str] = LOOPS, rtol: float = STUDY_RTOL,
                 output_step: float = STUDY_OUTPUT_STEP) -> StudySetup:
     """Learn the feedforward on the nominal scenario (only when the closed loop is evaluated)."""
+    design = design or ControllerDesign()
+    criteria = criteria or Criteria()
     ff = (learn_feedforward(sc, schedule, design, rtol=rtol, output_step=output_step)
           if "closed" in loops else schedule)
     return StudySetup(sc, schedule, ff, design, criteria, tuple(loops), rtol, output_step)
@@ -236,7 +244,7 @@ def evaluate_sample(setup: StudySetup, sample: dict[str, float]) -> dict[str, An
             else:
                 res = run_closed_loop(sim, ctrls[loop](), t_end)
             m = engagement_metrics(res, sc, setup.criteria)
-        except Exception as exc:  # recorded, not fatal: one sample must not end a study
+        except Exception as exc:  # noqa: BLE001 - recorded, not fatal: one sample must not end a study
             m = {k: None for k in METRIC_COLUMNS}
             m.update(failed=True, failure=f"error: {type(exc).__name__}: {exc}".replace("\n", " "),
                      comfort_jerk_exceeded=None)
@@ -337,5 +345,5 @@ def resolve_schedule(sc: Scenario, path: str | None = None) -> tuple[PressureSch
         return default_schedule(sc), "scenario [pressure] (dmu_control.ocp not available)"
     try:
         return optimize_schedule(sc).schedule, "optimal (dmu_control.ocp.optimize_schedule)"
-    except Exception as exc:  # fall back, and say so in summary.json
+    except Exception as exc:  # noqa: BLE001 - fall back, and say so in summary.json
         return default_schedule(sc), f"scenario [pressure] (optimisation failed: {type(exc).__name__}: {exc})"

@@ -369,7 +369,7 @@ def evaluate_point(task: tuple[dict[str, Any], str, dict[str, Any], Sequence[str
     rows = []
     try:
         sc = scenario_of(base, point, source)
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - a bad point is recorded, the sweep goes on
         sc, err = None, _err(exc)
     for kind in kinds:
         row: dict[str, Any] = {"kind": kind}
@@ -378,7 +378,7 @@ def evaluate_point(task: tuple[dict[str, Any], str, dict[str, Any], Sequence[str
         else:
             try:
                 row.update(status="ok", error="", **_KIND_FN[kind](sc))
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001 - recorded per point and kind
                 row.update(status="error", error=_err(exc))
         rows.append(row)
     return {"point": point, "rows": rows, "elapsed_s": time.perf_counter() - t0}

@@ -5,12 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dmu_control.control_loop import (ControllerDesign, SchedulePlayer, SlipProfile, closed_loop_simulator,
-                                      learn_feedforward, make_controller, run_closed_loop)
+from dmu_control.control_loop import (
+    ControllerDesign,
+    SchedulePlayer,
+    SlipProfile,
+    closed_loop_simulator,
+    learn_feedforward,
+    make_controller,
+    run_closed_loop,
+)
 from dmu_control.powertrain import build_drive, default_schedule
 from dmu_control.robustness import apply_sample
-from dmu_control.simulate import Simulator
 from dmu_control.scenario import load, resolve
+from dmu_control.simulate import Simulator
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +77,7 @@ def test_nominal_closed_loop_tracks_and_locks_softly(laden, feedforward):
     assert du.max() <= laden.clutch.max_pressure_rate * ctrl.sample_time * (1 + 1e-9)
     # lock-up is much softer than the open-loop schedule's (which drags the engine down)
     open_res = run_closed_loop(sim, SchedulePlayer(default_schedule(laden)))
-    win = lambda r: np.max(np.abs(r.y["jerk"][r.t <= r.lockup_time() + 0.25]))  # noqa: E731
+    win = lambda r: np.max(np.abs(r.y["jerk"][r.t <= r.lockup_time() + 0.25]))
     assert win(res) < 0.3 * win(open_res)
     assert res.y["n1"].min() > open_res.y["n1"].min()
 

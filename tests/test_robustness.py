@@ -10,8 +10,19 @@ import pytest
 
 from dmu_control.cli import main
 from dmu_control.powertrain import build_drive, default_schedule
-from dmu_control.robustness import (FAILURES, PARAM_COLUMNS, Criteria, Uncertainty, apply_sample, draw_samples,
-                                    engagement_metrics, evaluate_samples, resolve_schedule, setup_study, summarize)
+from dmu_control.robustness import (
+    FAILURES,
+    PARAM_COLUMNS,
+    Criteria,
+    Uncertainty,
+    apply_sample,
+    draw_samples,
+    engagement_metrics,
+    evaluate_samples,
+    resolve_schedule,
+    setup_study,
+    summarize,
+)
 from dmu_control.scenario import load, resolve
 from dmu_control.schedule import to_csv_text
 from dmu_control.simulate import Simulator

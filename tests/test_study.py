@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -15,8 +14,7 @@ import pytest
 
 from dmu_control.cli import main
 from dmu_control.errors import InputError
-from dmu_control.study import (Interrupted, evaluate_point, load_sweep, parallel_map, points_of, run_sweep,
-                               scenario_of)
+from dmu_control.study import Interrupted, evaluate_point, load_sweep, parallel_map, points_of, run_sweep, scenario_of
 
 SWEEP = """
 [sweep]
@@ -126,7 +124,7 @@ def test_killed_sweep_resumes(tmp_path):
     proc.wait()
     n_before = len(list((out / "points").glob("*.json")))
     assert 2 <= n_before < 10
-    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    assert subprocess.run(cmd, check=False, capture_output=True).returncode == 0
     meta = json.loads((out / "sweep.json").read_text())
     assert meta["n_resumed"] >= n_before and meta["n_points"] == 10
     ref = tmp_path / "ref"

@@ -42,8 +42,16 @@ def run(args: argparse.Namespace) -> int:
     from ..output import csv_text, staged_output
     from ..provenance import provenance
     from ..report.robustness_figures import distribution_figure, scatter_figure
-    from ..robustness import (Criteria, Uncertainty, draw_samples, evaluate_samples, resolve_schedule,
-                              sample_columns, setup_study, summarize)
+    from ..robustness import (
+        Criteria,
+        Uncertainty,
+        draw_samples,
+        evaluate_samples,
+        resolve_schedule,
+        sample_columns,
+        setup_study,
+        summarize,
+    )
     from ..schedule import to_csv_text
     from ..study import ProgressBar
 
@@ -87,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def make_profile(setup):  # noqa: ANN001, ANN201 - small helper for summary.json
+def make_profile(setup):
     from ..control_loop import make_controller
 
     return make_controller(setup.scenario, setup.schedule, setup.design, setup.feedforward).profile

@@ -10,12 +10,12 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
-from ..scenario import Scenario  # noqa: E402
-from .figures import STYLE, save  # noqa: E402
+from ..scenario import Scenario
+from .figures import STYLE, save
 
 #: (metric column, axis label, scale) of the distribution panels.
 PANELS: tuple[tuple[str, str, float], ...] = (
