@@ -144,3 +144,27 @@ def test_forty_samples_as_documented(laden):
     assert cmp["lockup_time_s_std_closed"] < 0.4 * cmp["lockup_time_s_std_open"]
     assert cmp["peak_abs_jerk_m_s3_std_closed"] < 0.1 * cmp["peak_abs_jerk_m_s3_std_open"]
     assert c["statistics"]["min_engine_speed_rpm"]["min"] > o["statistics"]["min_engine_speed_rpm"]["min"]
+
+
+def test_report_section(laden, tmp_path):
+    """The report's robustness section: a table row per loop whose failure rate is the summary's."""
+    from dmu_control.output import staged_output
+    from dmu_control.report.document import Figure, Table, to_markdown
+    from dmu_control.report.figures import save_png
+    from dmu_control.report.robustness_figures import robustness_section
+
+    def fig_saver(st, fig, name):
+        save_png(fig, st.path(f"figures/{name}"))
+        return f"figures/{name}.png"
+
+    with staged_output(tmp_path / "r") as st:
+        sec = robustness_section(st, laden, fig_saver, n_samples=2, seed=1)
+        md = to_markdown("t", [sec])
+    table = next(b for b in sec.blocks if isinstance(b, Table))
+    summary = json.loads((tmp_path / "r" / "figures" / "robustness_summary.json").read_text())
+    assert [r[0] for r in table.rows] == ["open", "closed"]
+    for row in table.rows:
+        assert row[1] == f"{summary['loops'][row[0]]['failure_rate']:.0%}"
+    figs = [b.path for b in sec.blocks if isinstance(b, Figure)]
+    assert all((tmp_path / "r" / p).is_file() for p in figs) and len(figs) == 2
+    assert "Robustness" in md
