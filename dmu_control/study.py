@@ -129,19 +129,33 @@ def _run_dask(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[
             client.close()
 
 
+def _apply_batch(task: tuple[Callable[[Any], Any], Sequence[Any]]) -> list[Any]:
+    fn, batch = task
+    return [fn(x) for x in batch]
+
+
 def parallel_map(fn: Callable[[Any], Any], items: Sequence[Any], *, workers: int = 1, scheduler: str | None = None,
-                 progress: Callable[[int, int], None] | None = None) -> list[Any]:
-    """``[fn(x) for x in items]`` on ``workers`` processes or a Dask cluster (results in order)."""
-    out: list[Any] = [None] * len(items)
+                 progress: Callable[[int, int], None] | None = None, batch: int | None = None) -> list[Any]:
+    """``[fn(x) for x in items]`` on ``workers`` processes or a Dask cluster (results in order).
+
+    Items travel in batches (default: about 16 batches per worker, at most
+    16 items each) so that inter-process traffic does not cost more than
+    small tasks.
+    """
+    n = len(items)
+    if batch is None:
+        batch = max(1, min(16, n // (16 * max(workers, 1)))) if scheduler is None and workers > 1 else 1
+    chunks = [(fn, items[i:i + batch]) for i in range(0, n, batch)]
+    out: list[Any] = [None] * n
     count = [0]
 
-    def done(i: int, r: Any) -> None:
-        out[i] = r
-        count[0] += 1
+    def done(j: int, rs: list[Any]) -> None:
+        out[j * batch:j * batch + len(rs)] = rs
+        count[0] += len(rs)
         if progress is not None:
-            progress(count[0], len(items))
+            progress(count[0], n)
 
-    run_tasks(fn, items, done, workers=workers, scheduler=scheduler)
+    run_tasks(_apply_batch, chunks, done, workers=workers, scheduler=scheduler)
     return out
 
 
