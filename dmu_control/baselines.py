@@ -137,19 +137,17 @@ def ramp_feasible(sc: Scenario, m: dict[str, Any], res: SimulationResult, t_max:
     return bad
 
 
-def best_ramp(sc: Scenario, gear: int | None = None, *, t_max: float | None = None,
-              rates: int = 14, offsets: tuple[float, ...] = (0.0, 0.25 * BAR, 0.5 * BAR, 1.0 * BAR)) -> RampResult:
-    """Grid search for the linear ramp of lowest peak |jerk| under the OCP's limits.
+def ramp_grid(sc: Scenario, gear: int | None = None, *, t_max: float | None = None, rates: int = 14,
+              offsets: tuple[float, ...] = (0.0, 0.25 * BAR, 0.5 * BAR, 1.0 * BAR),
+              keep: bool = False) -> list[dict[str, Any]]:
+    """Simulate a grid of linear ramps (rate x start offset); one row per ramp.
 
     Each ramp is simulated until its lock-up plus the settle window (the
-    same window the OCP's cost and replay cover).
-
-    Raises
-    ------
-    InfeasibleDesign
-        When no ramp of the grid satisfies the limits.
+    same window the OCP's cost and replay cover).  Rows hold the summary
+    metrics, ``feasible`` and the list of ``violations``; with ``keep`` also
+    the schedule, metrics and simulation result (keys ``_schedule``,
+    ``_metrics``, ``_result``).
     """
-    from .errors import InfeasibleDesign
     from .ocp import breakaway_pressure, hold_pressure, settings, summary
 
     o = settings(sc)
@@ -161,9 +159,8 @@ def best_ramp(sc: Scenario, gear: int | None = None, *, t_max: float | None = No
     rmax = cl.max_pressure_rate if cl.max_pressure_rate > 0 else 100 * BAR
     k = _clutch_gain(drive, p0)
     # slowest useful rate: ramp torque impulse k r T^2/2 just brings J2 to engine speed at t_max
-    rmin = 2.0 * drive.J2 * sc.engine.initial_speed / (k * t_max**2)
+    rmin = min(2.0 * drive.J2 * sc.engine.initial_speed / (k * t_max**2), rmax)
     grid: list[dict[str, Any]] = []
-    best = None
     for r in np.geomspace(0.8 * rmin, rmax, rates):
         for off in offsets:
             s = ramp(p0, off, float(r), ph)
@@ -173,18 +170,35 @@ def best_ramp(sc: Scenario, gear: int | None = None, *, t_max: float | None = No
                 res = _simulate(drive, s, lk + o.settle_time)  # same window as the OCP replay
             m = compute_metrics(res)
             bad = ramp_feasible(sc, m, res, t_max)
-            row = {"rate_bar_s": float(r) / BAR, "offset_bar": off / BAR, **summary(m), "feasible": not bad,
-                   "violations": bad}
+            row: dict[str, Any] = {"rate_bar_s": float(r) / BAR, "offset_bar": off / BAR, **summary(m),
+                                   "feasible": not bad, "violations": bad}
+            if keep:
+                row.update({"_schedule": s, "_metrics": m, "_result": res, "_rate": float(r), "_offset": off})
             grid.append(row)
-            if not bad:
-                key = (m["peak_abs_jerk_m_s3"], m["slip_energy_J"])
-                if best is None or key < best[0]:
-                    best = (key, s, float(r), off, m, res)
-    if best is None:
+    return grid
+
+
+def best_ramp(sc: Scenario, gear: int | None = None, *, t_max: float | None = None,
+              rates: int = 14, offsets: tuple[float, ...] = (0.0, 0.25 * BAR, 0.5 * BAR, 1.0 * BAR)) -> RampResult:
+    """Grid search for the linear ramp of lowest peak |jerk| under the OCP's limits.
+
+    Raises
+    ------
+    InfeasibleDesign
+        When no ramp of the grid satisfies the limits.
+    """
+    from .errors import InfeasibleDesign
+    from .ocp import settings
+
+    t_max = float(t_max or settings(sc).t_max)
+    grid = ramp_grid(sc, gear, t_max=t_max, rates=rates, offsets=offsets, keep=True)
+    ok = [r for r in grid if r["feasible"]]
+    if not ok:
         raise InfeasibleDesign(f"{sc.name}: no linear ramp of the grid locks up within t_max = {t_max:g} s "
                                "within the limits")
-    _, s, r, off, m, res = best
-    return RampResult(s, r, off, m, grid, res)
+    b = min(ok, key=lambda r: (r["peak_abs_jerk_m_s3"], r["slip_energy_J"]))
+    public = [{k: v for k, v in r.items() if not k.startswith("_")} for r in grid]
+    return RampResult(b["_schedule"], b["_rate"], b["_offset"], b["_metrics"], public, b["_result"])
 
 
 # --------------------------------------------------------------------------

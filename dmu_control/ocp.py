@@ -200,6 +200,29 @@ def hold_pressure(drive: Drive) -> float:
     return cl.kiss_pressure + (need - c2) / (c1 - c2) * (cl.max_pressure - cl.kiss_pressure)
 
 
+def lockup_time_bound(drive: Drive, p0: float) -> float:
+    """A lower bound on the engagement time, s (a necessary condition, no optimisation).
+
+    At lock-up the output side turns at engine speed, at least the stall
+    margin ``w_min``.  The clutch can pass at most the peak full-load torque
+    plus what the engine-side inertia gives up slowing from its initial speed
+    to ``w_min``, less the break-away resistance:
+    ``J2 w_min <= (M_max - M_ba) T + J_in (w0 - w_min)``.
+    """
+    sc = drive.scenario
+    ch = drive.chain
+    w_min = min_engine_speed(sc)
+    out_c = ch.cluster_of[ch.inertia_index(drive.names["clutch_out"] or "gearbox_in")]
+    J2 = float(ch.cluster_mass[out_c])
+    J_in = float(np.sum(ch.cluster_mass) - J2)
+    ev = ch.evaluate(NUMPY, 0.0, list(_state_x(drive, p0)), {"p_cmd": p0}, [FORWARD] * len(ch.clutches))
+    m_ba = float(ev["torque"]["clutch"])
+    m_max = max(sc.engine.full_load_torque) - m_ba
+    if m_max <= 0:
+        return math.inf
+    return max(0.0, (J2 * w_min - J_in * max(sc.engine.initial_speed - w_min, 0.0)) / m_max)
+
+
 def schedule_with_continuation(drive: Drive, t: Sequence[float], p: Sequence[float]) -> PressureSchedule:
     """Slip-phase command samples plus the post-lock-up rise to the hold pressure at the rate limit."""
     sc = drive.scenario
@@ -446,6 +469,13 @@ class PressureOCP:
         self.objective = objective
         self.p0 = breakaway_pressure(self.drive)
         self.p_hold = hold_pressure(self.drive)
+        t_lb = lockup_time_bound(self.drive, self.p0)
+        if objective == "weighted" and t_lb > self.t_max:
+            lower = f"; or use a lower gear (1..{self.gear - 1})" if self.gear > 1 else ""
+            raise InfeasibleDesign(
+                f"{sc.name}, gear {self.gear}: cannot lock up within t_max = {self.t_max:g} s without stalling; "
+                f"binding: engagement time vs engine full-load torque and stall margin; the shortest feasible "
+                f"t_max is at least {t_lb:.2f} s{lower}")
         L = self.L = _layout(self.drive)
         ch = self.drive.chain
         names = [c.name for c in ch.clutches]
@@ -564,6 +594,15 @@ class PressureOCP:
 
     # -- helpers ----------------------------------------------------------------
 
+    def violation(self, w: np.ndarray) -> float:
+        """Largest (scaled) violation of the constraints and bounds at ``w``."""
+        if not hasattr(self, "_gfun"):
+            self._gfun = ca.Function("gfun", [self._nlp["x"]], [self._nlp["g"]])
+        g = np.array(self._gfun(w)).ravel()
+        vg = np.maximum(self.lbg - g, g - self.ubg)
+        vx = np.maximum(self.lbx - w, w - self.ubx)
+        return float(max(np.max(vg, initial=0.0), np.max(vx, initial=0.0), 0.0))
+
     def _sub_phases(self) -> None:
         """Split the slip phase at the breakpoints of the mu(slip) table.
 
@@ -633,7 +672,7 @@ class PressureOCP:
             return self._solvers[warm]
         if self.solver_name == "ipopt":
             io = {"print_level": 0, "sb": "yes", "tol": 1e-8, "acceptable_tol": 1e-5, "acceptable_iter": 10,
-                  "max_iter": 500,
+                  "max_iter": 200,
                   "linear_solver": "mumps", "mu_strategy": "adaptive"}
             if warm:
                 io.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
@@ -742,10 +781,18 @@ class PressureOCP:
         r = S(**args)
         dt = time.perf_counter() - t0
         st = S.stats()
-        return {"w": np.array(r["x"]).ravel(), "lam_x": np.array(r["lam_x"]).ravel(),
+        w = np.array(r["x"]).ravel()
+        viol = self.violation(w)
+        status = str(st.get("return_status", ""))
+        ok = bool(st.get("success", False)) or status == "Solved_To_Acceptable_Level"
+        # The model has kinks (full-load curve, governor saturation): IPOPT can
+        # end up hopping across one with the cost settled to many digits.  A
+        # primal-feasible last iterate is usable; the replay then decides.
+        usable = ok or (status == "Maximum_Iterations_Exceeded" and viol <= 1e-5)
+        return {"w": w, "lam_x": np.array(r["lam_x"]).ravel(), "usable": usable, "violation": viol,
                 "lam_g": np.array(r["lam_g"]).ravel(), "f": float(r["f"]),
                 "status": str(st.get("return_status", "")),
-                "success": bool(st.get("success", False)) or st.get("return_status") == "Solved_To_Acceptable_Level",
+                "success": ok,
                 "iterations": int(st.get("iter_count", -1)), "solve_time_s": dt,
                 "t_wall_solver_s": float(st.get("t_wall_total", dt) or dt), "warm": warm}
 
@@ -860,34 +907,43 @@ def check_replay(ocp: PressureOCP, pred: dict[str, Any], res: SimulationResult, 
             "ok": not fails}
 
 
-def _diagnose(sc: Scenario, gear: int, N: int, t_max: float, solver: str) -> str:
-    """One line naming the binding limit(s) of an infeasible design and what would make it feasible."""
-    o = settings(sc)
+def _diagnose(sc: Scenario, gear: int, t_max: float) -> str | None:
+    """One line naming the binding limit(s) of an infeasible design and what would make it feasible.
+
+    The evidence is a grid of linear ramps simulated with ``t_max`` relaxed
+    (4x): the fastest ramp that keeps every other limit bounds the shortest
+    feasible ``t_max`` from above.  ``None`` when such a ramp locks up within
+    ``t_max`` (the design is feasible; the solver failure was numerical).
+    """
+    from .baselines import ramp_grid
+
     t_big = 4.0 * t_max
-    parts: list[str] = []
+    where = (f"{sc.name}, gear {gear}: cannot lock up within t_max = {t_max:g} s without stalling or exceeding "
+             "the thermal limit")
+    lower = f"; or use a lower gear (1..{gear - 1})" if gear > 1 else ""
     try:
-        P = PressureOCP(sc, gear, N=max(40, N // 2), t_max=t_big, solver="ipopt", objective="time")
-        s = P.solve(Weights(0.0, 0.0, 1.0))
-        if s["success"]:
-            T = P.unpack(s["w"])["T"]
-            if T > t_max:
-                return (f"{sc.name}, gear {gear}: cannot lock up within t_max = {t_max:g} s without stalling or "
-                        f"exceeding the thermal limit; binding: engagement time; the shortest feasible t_max is "
-                        f"about {math.ceil(T * 10) / 10:g} s")
-        P2 = PressureOCP(sc, gear, N=max(40, N // 2), t_max=t_big, solver="ipopt", objective="time",
-                         energy_limit=math.inf)
-        s2 = P2.solve(Weights(0.0, 0.0, 1.0))
-        if s2["success"]:
-            E = P2.unpack(s2["w"])["Z1"][P2.L.i_E, -1]
-            parts.append(f"binding: slip energy / clutch temperature (needs about {E / _KJ:.0f} kJ, limit "
-                         f"{slip_energy_limit(sc) / _KJ:.0f} kJ)")
-        else:
-            parts.append(f"binding: engine stall margin ({(sc.engine.stall_speed + o.stall_margin) / RPM:.0f} rpm) "
-                         "or adhesion")
+        grid = ramp_grid(sc, gear, t_max=t_big)
     except InfeasibleDesign as exc:
         return str(exc)
-    hint = f"; try a lower gear (1..{gear - 1})" if gear > 1 else "; a longer t_max or a lower engine load"
-    return (f"{sc.name}, gear {gear}: cannot lock up within t_max = {t_max:g} s; " + "; ".join(parts) + hint)
+    ok = [r for r in grid if r["feasible"]]
+    if ok:
+        T = min(r["engagement_time_s"] for r in ok)
+        if T <= t_max:
+            return None
+        return (f"{where}; binding: engagement time (with the stall margin and the slip-energy limit); "
+                f"a feasible t_max is {math.ceil(T * 10) / 10:g} s (the fastest admissible linear ramp locks up "
+                f"in {T:.2f} s; the optimum may need less){lower}")
+    counts: dict[str, int] = {}
+    for r in grid:
+        for v in r["violations"]:
+            if v != "no lock-up within t_max":
+                counts[v] = counts.get(v, 0) + 1
+    names = {"engine speed": f"engine stall margin ({min_engine_speed(sc) / RPM:.0f} rpm)",
+             "slip energy": f"slip energy / clutch temperature (limit {slip_energy_limit(sc) / _KJ:.0f} kJ)",
+             "adhesion": "adhesion", "clutch slips after lock-up": "clutch capacity after lock-up"}
+    bind = ", ".join(names.get(k, k) for k, _ in sorted(counts.items(), key=lambda kv: -kv[1])) or "engagement time"
+    return (f"{where}; binding: {bind} (no linear ramp locks up even within {t_big:g} s){lower or '; lower the load, '}"
+            f"{'' if lower else 'the stall margin or raise the clutch limits'}")
 
 
 def finish(ocp: PressureOCP, sol: dict[str, Any], weights: Weights, *, validate: bool = True,
@@ -906,7 +962,7 @@ def finish(ocp: PressureOCP, sol: dict[str, Any], weights: Weights, *, validate:
              "N_settle": ocp.N2, "collocation": f"radau{ocp.d}", "iterations": sol["iterations"],
              "solve_time_s": sol["solve_time_s"],
              "build_time_s": ocp.build_time_s if build_time_s is None else build_time_s,
-             "warm_start": sol["warm"], "cost": sol["f"],
+             "warm_start": sol["warm"], "constraint_violation": sol["violation"], "cost": sol["f"],
              "cost_terms": {"jerk_integral_m2_s5": terms[0], "slip_energy_J": terms[1], "engagement_time_s": terms[2],
                             "rate_regularisation": terms[3]},
              "breakaway_pressure_bar": ocp.p0 / BAR, "hold_pressure_bar": ocp.p_hold / BAR,
@@ -964,11 +1020,13 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
         sol = ocp.solve(weights, warm.solution["w"], warm.solution["lam_x"], warm.solution["lam_g"])
     else:
         sol = ocp.solve(weights)
-    if not sol["success"] and sol["warm"]:
+    if not sol["usable"] and sol["warm"]:
         sol = ocp.solve(weights)  # a warm start that fails gets a cold retry before anything is concluded
-    if not sol["success"]:
-        if "Infeasible" in sol["status"] or "Restoration" in sol["status"] or "Search_Direction" in sol["status"]:
-            raise InfeasibleDesign(_diagnose(sc, ocp.gear, ocp.N, ocp.t_max, ocp.solver_name))
+    if not sol["usable"] and ocp.objective == "weighted":
+        msg = _diagnose(sc, ocp.gear, ocp.t_max)
+        if msg is not None:
+            raise InfeasibleDesign(msg)
+    if not sol["usable"]:
         raise ModelError(f"{sc.name}: the NLP solver stopped without an optimum ({sol['status']}, "
                          f"{sol['iterations']} iterations)")
     return finish(ocp, sol, weights, validate=validate)

@@ -1,0 +1,168 @@
+"""The optimal pressure schedule: optimality vs the best ramp, replay validation, refinement, warm start,
+infeasible designs and the optimize CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from dmu_control import ocp as O
+from dmu_control.baselines import best_ramp
+from dmu_control.cli import main
+from dmu_control.errors import InfeasibleDesign
+from dmu_control.scenario import load, resolve
+from dmu_control.schedule import read_csv
+from dmu_control.units import BAR, RPM
+
+
+@pytest.fixture(scope="module")
+def laden():
+    return load(resolve("railcar_laden"))
+
+
+@pytest.fixture(scope="module")
+def ramp(laden):
+    return best_ramp(laden)
+
+
+@pytest.fixture(scope="module")
+def optimum(laden, ramp):
+    # "at no more slip energy": the ramp's slip energy caps the optimum's
+    return O.optimize_schedule(laden, energy_limit=ramp.metrics["slip_energy_J"])
+
+
+def test_optimum_halves_the_best_ramps_peak_jerk_at_no_more_slip_energy(optimum, ramp):
+    rep, rm = optimum.replay, ramp.metrics_summary
+    assert rep["peak_abs_jerk_m_s3"] <= 0.5 * rm["peak_abs_jerk_m_s3"]
+    assert rep["slip_energy_J"] <= rm["slip_energy_J"] * (1 + 1e-6)
+    assert rep["accel_step_at_lockup_m_s2"] <= 0.05
+
+
+def test_all_constraints_hold_in_the_replay(optimum, laden):
+    full, res = optimum.replay_full, optimum.result
+    o = laden.optimization
+    assert optimum.validation["ok"], optimum.validation["failures"]
+    assert full["lockup_time_s"] <= o.t_max + optimum.validation["interval_s"]
+    assert full["min_engine_speed_rpm"] >= (laden.engine.stall_speed + o.stall_margin) / RPM - 1.0
+    assert full["adhesion_utilisation"] <= 1.0 + 1e-3
+    assert full["slip_energy_J"] <= O.slip_energy_limit(laden) * (1 + 1e-6)
+    assert np.all(res.y["v"] >= -1e-9)
+    assert np.all(res.y["p_cmd"] <= laden.clutch.max_pressure * (1 + 1e-9))
+    assert np.all(res.y["p_cmd"] >= 0.0)
+    # pressure rate within the valve limit (piecewise linear schedule: slopes between knots)
+    s = optimum.schedule
+    slopes = np.diff(s.p_pa) / np.diff(s.t_s)
+    assert np.max(np.abs(slopes)) <= laden.clutch.max_pressure_rate * (1 + 1e-6)
+    # the clutch locks up once and stays stuck
+    clutch_events = [e for e in res.events if e.element == "clutch"]
+    assert [e.mode for e in clutch_events] == ["stuck"]
+    # the held command covers the peak full-load torque with the margin
+    assert s.p_pa[-1] >= O.hold_pressure(res.drive) * (1 - 1e-9)
+
+
+def test_prediction_agrees_with_the_replay(optimum):
+    pred, rep = optimum.metrics, optimum.replay
+    assert abs(rep["slip_energy_J"] - pred["slip_energy_J"]) <= 0.02 * pred["slip_energy_J"]
+    assert abs(rep["engagement_time_s"] - pred["engagement_time_s"]) <= pred["max_interval_s"]
+    # jerk is exact from the dynamics in both: node values agree with the replay's peak
+    assert rep["peak_abs_jerk_m_s3"] == pytest.approx(pred["peak_abs_jerk_m_s3"], rel=0.05)
+    # no lurch at lock-up: equal accelerations in the OCP, and a negligible step in the replay
+    assert pred["accel_step_at_lockup_m_s2"] < 1e-6
+
+
+def test_replay_mismatch_fails_loudly(laden, monkeypatch):
+    P = O.PressureOCP(laden, N=40)
+    sol = P.solve(O.Weights())
+    assert sol["success"]
+    real = O.replay
+
+    def wrong(sc, gear, schedule, t_end):  # a valve that delivers 10 % less pressure than commanded
+        return real(sc, gear, type(schedule)(schedule.t_s, tuple(0.9 * p for p in schedule.p_pa)), t_end)
+
+    monkeypatch.setattr(O, "replay", wrong)
+    with pytest.raises(O.ReplayMismatch, match="replay does not confirm"):
+        O.finish(P, sol, O.Weights())
+
+
+def test_refining_N_changes_the_cost_little(laden):
+    c = {}
+    for n in (50, 100):
+        c[n] = O.optimize_schedule(laden, N=n).stats["cost"]
+    assert abs(c[100] - c[50]) <= 0.01 * c[100]
+
+
+@pytest.mark.slow
+def test_refining_N_100_to_400_changes_the_cost_below_one_percent(laden):
+    c = {n: O.optimize_schedule(laden, N=n).stats["cost"] for n in (100, 400)}
+    assert abs(c[400] - c[100]) <= 0.01 * c[100]
+
+
+def test_warm_start_after_a_mass_change(laden):
+    P = O.PressureOCP(laden, N=50)
+    cold = P.solve(O.Weights())
+    again = P.solve(O.Weights(), cold["w"], cold["lam_x"], cold["lam_g"])
+    assert again["iterations"] <= 3 and again["f"] == pytest.approx(cold["f"], rel=1e-6)
+    heavier = dataclasses.replace(laden, vehicle=dataclasses.replace(laden.vehicle, mass=1.05 * laden.vehicle.mass))
+    P2 = O.PressureOCP(heavier, N=50)
+    warm = P2.solve(O.Weights(), cold["w"], cold["lam_x"], cold["lam_g"])
+    cold2 = P2.solve(O.Weights())
+    assert warm["usable"] and cold2["usable"]
+    assert warm["warm"] and warm["iterations"] < cold2["iterations"]
+    # the problem has several local optima (engine lugging near the full-load curve or not); the warm start
+    # stays in the basin of the previous optimum, which need not be the cold start's
+    assert warm["f"] == pytest.approx(cold2["f"], rel=0.15)
+    # same basin, more mass to bring to engine speed: more slip energy (physics, not only numerics)
+    e = [P.unpack(cold["w"])["Z1"][P.L.i_E, -1], P2.unpack(warm["w"])["Z1"][P2.L.i_E, -1]]
+    assert e[1] > e[0]
+
+
+def test_breakaway_pressure_balances_the_rolling_resistance(laden):
+    d = O.build_drive(laden, "lamellar")
+    p0 = O.breakaway_pressure(d)
+    ch = d.chain
+    ev = ch.evaluate(O.NUMPY, 0.0, list(O._state_x(d, p0)), {"p_cmd": p0}, [O.FORWARD] * len(ch.clutches))
+    # clutch torque = Davis A at the wheel, reflected through the gear
+    assert float(ev["torque"]["clutch"]) == pytest.approx(laden.vehicle.davis_a * laden.vehicle.wheel_radius
+                                                          / d.i_t, rel=1e-6)
+    assert laden.clutch.kiss_pressure < p0 < laden.clutch.kiss_pressure + 0.2 * BAR
+
+
+def test_infeasible_design_names_the_limit(laden):
+    with pytest.raises(InfeasibleDesign, match="t_max"):
+        O.optimize_schedule(laden, t_max=1.0)
+
+
+def test_cli_infeasible_exit_3_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "opt"
+    rc = main(["optimize", "railcar_laden", "--t-max", "1.0", "--no-baseline", "--out", str(out), "--quiet"])
+    assert rc == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "shortest feasible t_max" in err[0]
+    assert not out.exists()
+
+
+def test_cli_optimize_exports_a_schedule_simulate_reproduces(tmp_path):
+    out = tmp_path / "opt"
+    rc = main(["optimize", "railcar_laden", "--N", "40", "--w-energy", "0.02", "--no-baseline", "--out", str(out),
+               "--quiet"])
+    assert rc == 0
+    doc = json.loads((out / "schedule.json").read_text())
+    for k in ("status", "solver", "N", "iterations", "solve_time_s", "engagement_time_s", "slip_energy_J",
+              "peak_abs_jerk_m_s3", "rms_jerk_m_s3", "accel_step_at_lockup_m_s2", "replay", "baseline_ramp",
+              "weights", "active_constraints", "scenario_hash", "versions"):
+        assert k in doc
+    assert doc["N"] == 40 and doc["weights"]["w_energy"] == 0.02
+    for f in ("schedule.csv", "trajectory.csv", "pressure.png", "speeds.svg", "jerk.png", "slip_power.png"):
+        assert (out / f).is_file()
+    sched = read_csv(out / "schedule.csv")
+    assert sched.p_pa[0] == pytest.approx(doc["limits"]["breakaway_pressure_bar"] * BAR, rel=1e-6)
+    sim = tmp_path / "sim"
+    t_end = doc["replay"]["engagement_time_s"] + doc["limits"]["settle_time_s"]
+    assert main(["simulate", "railcar_laden", "--pressure", str(out / "schedule.csv"), "--t-end", f"{t_end:.6f}",
+                 "--out", str(sim), "--quiet"]) == 0
+    m = json.loads((sim / "metrics.json").read_text())
+    assert m["lockup_time_s"] == pytest.approx(doc["replay"]["engagement_time_s"], abs=2e-3)
+    assert m["slip_energy_J"] == pytest.approx(doc["replay"]["slip_energy_J"], rel=1e-4)
