@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from .errors import ModelError
 from .powertrain import build_drive, default_schedule
 from .scenario import Scenario
 from .schedule import PressureSchedule
@@ -318,7 +319,10 @@ def make_controller(sc: Scenario, schedule: PressureSchedule | None = None,
     """
     cl = sc.clutch
     if cl is None:
-        raise ValueError("closed-loop control needs a [clutch] section")
+        raise ModelError(f"{sc.name}: closed-loop clutch control needs a [clutch] section")
+    if sc.engine.initial_speed <= 0:
+        raise ModelError(f"{sc.name}: closed-loop slip control engages a clutch behind a turning engine; "
+                         "engine.initial_speed is 0 (the paper's start from rest, eq. 11)")
     schedule = schedule or default_schedule(sc)
     ratio = sc.i_t() / sc.vehicle.wheel_radius
     prof = SlipProfile.comfort(initial_slip(sc), design.s_end, design.t_start,

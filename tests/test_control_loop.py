@@ -94,3 +94,15 @@ def test_feedback_compensates_a_weaker_clutch(laden, feedforward):
     o_nom = run_closed_loop(sim_n, SchedulePlayer(sched)).lockup_time()
     o_weak = run_closed_loop(sim_w, SchedulePlayer(sched)).lockup_time()
     assert abs(t_weak - t_nom) < 0.3 * abs(o_weak - o_nom)
+
+
+def test_paper_start_from_rest_is_refused(capsys, tmp_path):
+    """Eq. 11 starts the engine from rest: there is no slip to control; one-line error, exit 2, no files."""
+    from dmu_control.cli import main
+    from dmu_control.errors import ModelError
+
+    with pytest.raises(ModelError, match="initial_speed"):
+        make_controller(load(resolve("paper_dmmu")))
+    assert main(["robustness", "paper_dmmu", "--samples", "1", "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "initial_speed" in err and not (tmp_path / "o").exists()

@@ -56,6 +56,9 @@ def run(args: argparse.Namespace) -> int:
     from ..study import ProgressBar
 
     sc = load_scenario(args)
+    from ..control_loop import make_controller
+
+    make_controller(sc)  # the closed loop's preconditions, before any expensive work (one-line error)
     progress(args, f"robustness of {sc.name}: {args.samples} samples, seed {args.seed}")
     schedule, source = resolve_schedule(sc, args.schedule)
     progress(args, f"schedule: {source}")
