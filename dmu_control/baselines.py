@@ -217,10 +217,12 @@ class ScipyResult:
     success: bool
     message: str
     T: float
+    feasible: bool = False
 
 
 def scipy_baseline(sc: Scenario, gear: int | None = None, *, n_knots: int = 20, t_max: float | None = None,
-                   weights: Any = None, maxiter: int = 60, x0: np.ndarray | None = None) -> ScipyResult:
+                   weights: Any = None, maxiter: int = 60, x0: np.ndarray | None = None,
+                   evaluate: tuple[Any, Any] | None = None) -> ScipyResult:
     """SLSQP over ``n_knots`` pressure knots (and the engagement time), single shooting with ``solve_ivp``.
 
     The cost is evaluated exactly as the OCP's (jerk^2 integral over the slip
@@ -230,6 +232,10 @@ def scipy_baseline(sc: Scenario, gear: int | None = None, *, n_knots: int = 20, 
     trajectory (what a user without symbolic tools would do).
     Constraints (SLSQP inequalities): slip(T) = 0, d slip/dt(T) = 0, knot rates
     within the rate limit, engine speed, slip energy.
+
+    ``evaluate=(t_knots, p_knots)`` only evaluates the single-shooting cost
+    of that slip-phase command (a dict with ``cost``, ``slip_T``, ``sdot_T``,
+    ``w_min``, ``E``) instead of optimising.
 
     Returns
     -------
@@ -279,10 +285,8 @@ def scipy_baseline(sc: Scenario, gear: int | None = None, *, n_knots: int = 20, 
         pe = float(ev["xdot"][nd + i_e]) if modes[names.index("clutch")] != STUCK else 0.0
         return np.concatenate([xd, [pe, j * j]])
 
-    def simulate(z: np.ndarray) -> dict[str, Any]:
-        T = float(z[0])
-        knots = p0 + np.concatenate([[0.0], np.cumsum(z[1:])]) * BAR
-        tk = np.linspace(0.0, T, len(knots))
+    def shoot(tk: np.ndarray, knots: np.ndarray) -> dict[str, Any]:
+        T = float(tk[-1])
         sched = lambda t: float(np.interp(t, tk, knots))  # noqa: E731
         y0 = np.concatenate([x_init, [0.0, 0.0]])
         r1 = solve_ivp(lambda t, y: full(t, y, m_slip, sched), (0.0, T), y0, method="RK45", rtol=1e-6,
@@ -297,10 +301,19 @@ def scipy_baseline(sc: Scenario, gear: int | None = None, *, n_knots: int = 20, 
         w_eng = np.concatenate([r1.y[nc + ch.cluster_of[0]], r2.y[nc + ch.cluster_of[0]]])
         Jj = float(r2.y[-1, -1])
         E = float(yT[-2])
-        reg = _REG * float(np.sum((z[1:] * BAR / (T / (len(knots) - 1)) / rate) ** 2)) * T / (len(knots) - 1)
+        h = np.diff(tk)
+        reg = _REG * float(np.sum((np.diff(knots) / h / rate) ** 2 * h))
         cost = wts.w_jerk * Jj + wts.w_energy * E / 1e3 + wts.w_time * T + reg
         return {"cost": cost, "slip_T": slip_T, "sdot_T": sdot_T, "w_min": float(np.min(w_eng)), "E": E,
-                "knots": knots, "tk": tk, "slip_min": float(np.min(r1.y[nc + 0] - r1.y[nc + 0]))}
+                "knots": knots, "tk": tk}
+
+    if evaluate is not None:
+        return shoot(np.asarray(evaluate[0], float), np.asarray(evaluate[1], float))  # type: ignore[return-value]
+
+    def simulate(z: np.ndarray) -> dict[str, Any]:
+        T = float(z[0])
+        knots = p0 + np.concatenate([[0.0], np.cumsum(z[1:])]) * BAR
+        return shoot(np.linspace(0.0, T, len(knots)), knots)
 
     cache: dict[bytes, dict[str, Any]] = {}
 
@@ -312,9 +325,9 @@ def scipy_baseline(sc: Scenario, gear: int | None = None, *, n_knots: int = 20, 
 
     n = n_knots - 1
     if x0 is None:
-        from .ocp import PressureOCP  # noqa: F401 - same guess idea: a ramp that locks up at 60 % of t_max
+        # the same guess idea as the OCP's: a ramp that locks up at about 85 % of t_max
         k = _clutch_gain(drive, p0)
-        Tg = 0.6 * t_max
+        Tg = 0.85 * t_max
         r = min(2.0 * drive.J2 * sc.engine.initial_speed / (k * Tg**2), rate)
         x0 = np.concatenate([[Tg], np.full(n, r * Tg / n / BAR)])
     dmax = lambda z: rate * z[0] / n / BAR  # noqa: E731
@@ -336,4 +349,7 @@ def scipy_baseline(sc: Scenario, gear: int | None = None, *, n_knots: int = 20, 
 
     sched = schedule_with_continuation(drive, s["tk"], s["knots"])
     del ph
-    return ScipyResult(sched, float(s["cost"]), dt, int(r.nfev), bool(r.success), str(r.message), float(r.x[0]))
+    feas = (abs(s["slip_T"]) <= 0.1 and abs(s["sdot_T"]) <= 1.0 and s["w_min"] >= w_min - 0.1
+            and s["E"] <= e_max * (1 + 1e-6))
+    return ScipyResult(sched, float(s["cost"]), dt, int(r.nfev), bool(r.success), str(r.message), float(r.x[0]),
+                       feas)
