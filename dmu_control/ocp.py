@@ -588,7 +588,7 @@ class PressureOCP:
         self.lbx, self.ubx = lbx, ubx
         self._Y = ca.Function("Y", [w], [Y1, Y2, yT, self.out2(Z1[:, N], self.rate)])
         self._nlp = nlp
-        self._solvers: dict[bool, Any] = {}
+        self._solvers: dict[bool | str, Any] = {}
         self._solver(warm=False)
         self.build_time_s = time.perf_counter() - t_build
 
@@ -667,23 +667,36 @@ class PressureOCP:
         z[L.i_pc] = self.p0
         return z
 
-    def _solver(self, warm: bool) -> Any:
+    def _solver(self, warm: bool | str) -> Any:
+        """IPOPT instances: ``False`` cold (adaptive barrier), ``True`` warm start, ``"robust"`` the
+        monotone-barrier fallback for a cold start that failed."""
         if warm in self._solvers:
             return self._solvers[warm]
         if self.solver_name == "ipopt":
             io = {"print_level": 0, "sb": "yes", "tol": 1e-8, "acceptable_tol": 1e-5, "acceptable_iter": 10,
                   "max_iter": 200,
                   "linear_solver": "mumps", "mu_strategy": "adaptive"}
-            if warm:
-                io.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
-                           "warm_start_mult_bound_push": 1e-9, "warm_start_slack_bound_push": 1e-9,
-                           "mu_init": 1e-6, "mu_strategy": "monotone"})
+            if warm == "robust":
+                io.update({"mu_strategy": "monotone", "mu_init": 0.1, "max_iter": 300})
+            elif warm:
+                io.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
+                           "warm_start_mult_bound_push": 1e-6, "warm_start_slack_bound_push": 1e-6,
+                           "mu_init": 1e-4, "mu_strategy": "monotone"})
             opts = {"expand": True, "print_time": False, "ipopt": io}
             S = ca.nlpsol("ocp", "ipopt", self._nlp, opts)
         else:
             opts = {"expand": True, "print_time": False, "structure_detection": "auto",
+                    "equality": [bool(v) for v in (self.lbg == self.ubg)],
                     "fatrop": {"print_level": 0, "tol": 1e-8, "max_iter": 500}}
-            S = ca.nlpsol("ocp", "fatrop", self._nlp, opts)
+            try:
+                S = ca.nlpsol("ocp", "fatrop", self._nlp, opts)
+            except RuntimeError:
+                # Measured (CasADi 3.8.2): fatrop's structure detection needs the decision vector ordered
+                # stage by stage (x0, u0, x1, ...) with only stage-to-stage couplings; the free sub-phase
+                # durations and the block layout of this NLP couple every stage, so it refuses the problem.
+                raise ModelError("the fatrop solver cannot take this OCP (its structure detection needs a "
+                                 "stage-wise NLP without global variables such as the free engagement time); "
+                                 "use --solver ipopt") from None
         self._solvers[warm] = S
         return S
 
@@ -750,6 +763,55 @@ class PressureOCP:
         w = self.pack({"T": Tph[:, None], "Z1": Z1, "C1": C1, "U": U[None, :], "Z2": Z2, "C2": C2})
         return np.clip(w, self.lbx, self.ubx)
 
+    def refine(self, coarse: PressureOCP, w: np.ndarray) -> np.ndarray:
+        """Guess for this (finer) problem from a solution ``w`` of a coarser one (same scenario)."""
+        L, d = self.L, self.d
+        dc = coarse.unpack(w)
+        Tph = dc["T_phases"]
+        tau = np.array(RADAU_TAU[d][1:])
+        # the coarse solution as a dense series: nodes and collocation points (scaled)
+        tc = dc["t1"]
+        hc = np.diff(tc)
+        C = coarse._get(w, "C1")
+        ts = [tc]
+        zs = [coarse._get(w, "Z1")]
+        for j in range(coarse.d):
+            ts.append(tc[:-1] + np.array(RADAU_TAU[coarse.d][1 + j]) * hc)
+            zs.append(C[j * L.nz:(j + 1) * L.nz])
+        t_all = np.concatenate(ts)
+        order = np.argsort(t_all, kind="stable")
+        t_all = t_all[order]
+        Z_all = np.concatenate(zs, axis=1)[:, order]
+
+        def at(tq: np.ndarray) -> np.ndarray:
+            return np.array([np.interp(tq, t_all, Z_all[i]) for i in range(L.nz)])
+
+        t1 = self.node_times(Tph)
+        h1 = np.diff(t1)
+        Z1 = at(t1)
+        Z1[:, 0] = self._z_initial() / L.scale
+        C1 = np.vstack([at(t1[:-1] + tj * h1) for tj in tau])
+        U = np.clip(np.diff(Z1[L.i_pc] * L.scale[L.i_pc]) / h1 / self.rate, -1.0, 1.0)
+        parts = {"T": Tph[:, None], "Z1": Z1, "C1": C1, "U": U[None, :]}
+        if coarse.N2 == self.N2 and coarse.d == d:
+            parts["Z2"], parts["C2"] = coarse._get(w, "Z2"), coarse._get(w, "C2")
+        else:  # pragma: no cover - both use the settle window's default grid
+            raise ModelError("refine() needs the same settle grid")
+        return np.clip(self.pack(parts), self.lbx, self.ubx)
+
+    def default_guess(self, weights: Weights) -> tuple[np.ndarray, dict[str, Any]]:
+        """The cold-start guess: the simulated ramp; for N > 100 refined from a solved N = 50 problem
+        (mesh continuation: the fine problem then starts next to its optimum)."""
+        info: dict[str, Any] = {}
+        if self.N <= 100 or self.objective != "weighted":
+            return self.initial_guess(), info
+        coarse = PressureOCP(self.sc, self.gear, N=50, t_max=self.t_max, energy_limit=self.e_max)
+        sc_ = coarse.solve(weights)
+        info = {"coarse_N": 50, "coarse_iterations": sc_["iterations"], "coarse_status": sc_["status"]}
+        if not sc_["usable"]:
+            return self.initial_guess(), info
+        return self.refine(coarse, sc_["w"]), info
+
     def initial_guess(self) -> np.ndarray:
         """A guess from a simulated linear ramp that locks up well within ``T_max``."""
         from .baselines import guess_ramp
@@ -760,7 +822,7 @@ class PressureOCP:
     # -- solving ------------------------------------------------------------------
 
     def solve(self, weights: Weights, w0: np.ndarray | None = None, lam_x0: np.ndarray | None = None,
-              lam_g0: np.ndarray | None = None) -> dict[str, Any]:
+              lam_g0: np.ndarray | None = None, robust: bool = False) -> dict[str, Any]:
         """Solve; a warm start when multipliers are given.
 
         Returns
@@ -770,16 +832,19 @@ class PressureOCP:
             ``iterations``, ``solve_time_s``, ``warm``.
         """
         warm = lam_g0 is not None and self.solver_name == "ipopt"
-        S = self._solver(warm)
+        S = self._solver("robust" if robust and not warm and self.solver_name == "ipopt" else warm)
+        t_guess = time.perf_counter()
+        info: dict[str, Any] = {}
         if w0 is None:
-            w0 = self.initial_guess()
+            w0, info = self.default_guess(weights)
+        t_guess = time.perf_counter() - t_guess
         args: dict[str, Any] = {"x0": w0, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg,
                                 "p": [weights.w_jerk, weights.w_energy, weights.w_time]}
         if warm:
             args["lam_x0"], args["lam_g0"] = lam_x0, lam_g0
         t0 = time.perf_counter()
         r = S(**args)
-        dt = time.perf_counter() - t0
+        dt = time.perf_counter() - t0 + t_guess  # a cold solve's time includes building its guess
         st = S.stats()
         w = np.array(r["x"]).ravel()
         viol = self.violation(w)
@@ -794,7 +859,8 @@ class PressureOCP:
                 "status": str(st.get("return_status", "")),
                 "success": ok,
                 "iterations": int(st.get("iter_count", -1)), "solve_time_s": dt,
-                "t_wall_solver_s": float(st.get("t_wall_total", dt) or dt), "warm": warm}
+                "t_wall_solver_s": float(st.get("t_wall_total", dt) or dt), "warm": warm,
+                "guess_time_s": t_guess, **info}
 
     # -- post-processing ------------------------------------------------------------
 
@@ -1022,6 +1088,8 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
         sol = ocp.solve(weights)
     if not sol["usable"] and sol["warm"]:
         sol = ocp.solve(weights)  # a warm start that fails gets a cold retry before anything is concluded
+    if not sol["usable"] and ocp.solver_name == "ipopt":
+        sol = ocp.solve(weights, robust=True)  # and a failed cold start the monotone-barrier fallback
     if not sol["usable"] and ocp.objective == "weighted":
         msg = _diagnose(sc, ocp.gear, ocp.t_max)
         if msg is not None:
@@ -1034,19 +1102,36 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
 
 def pareto_front(sc: Scenario, gear: int | None = None, *, n_points: int = 12, N: int | None = None,
                  w_energy: Sequence[float] | None = None, t_max: float | None = None, solver: str | None = None,
-                 progress: Callable[[int, int], None] | None = None) -> list[OptimalSchedule]:
+                 progress: Callable[[int, int], None] | None = None,
+                 rejected: list[dict[str, Any]] | None = None) -> list[OptimalSchedule]:
     """Jerk vs slip-energy trade-off: a warm-started sweep of ``w_energy`` at ``w_jerk = 1``.
 
-    Every point is replay-validated (:class:`ReplayMismatch` otherwise).
+    Every point is replay-validated.  A point whose replay does not confirm
+    it raises :class:`ReplayMismatch`, unless a list ``rejected`` is given:
+    then it is recorded there (weight and reason) and left out of the front.
+    Points are returned in increasing ``w_energy``.
     """
     if w_energy is None:
-        w_energy = list(np.geomspace(1e-4, 10.0, n_points))
+        w_energy = list(np.geomspace(1e-3, 0.3, n_points))
+    ws = sorted(float(v) for v in w_energy)
     ocp = PressureOCP(sc, gear, N=N, t_max=t_max, solver=solver)
-    out: list[OptimalSchedule] = []
-    prev: OptimalSchedule | None = None
-    for i, we in enumerate(w_energy):
-        prev = optimize_schedule(sc, weights=Weights(1.0, float(we), 0.0), ocp=ocp, warm=prev)
-        out.append(prev)
-        if progress is not None:
-            progress(i + 1, len(w_energy))
-    return out
+    # start where the default weights are (a well-tried problem), then continue warm both ways
+    w_def = weights_of(sc).w_energy
+    i0 = int(np.argmin([abs(math.log(max(v, 1e-12) / max(w_def, 1e-12))) for v in ws]))
+    res: dict[int, OptimalSchedule] = {}
+    done = 0
+    for order in (range(i0, len(ws)), range(i0 - 1, -1, -1)):
+        prev = res.get(i0) if order.start == i0 - 1 else None
+        for i in order:
+            try:
+                cur = optimize_schedule(sc, weights=Weights(1.0, ws[i], 0.0), ocp=ocp, warm=prev)
+            except (ReplayMismatch, ModelError) as exc:
+                if rejected is None:
+                    raise
+                rejected.append({"w_energy": ws[i], "reason": str(exc)})
+            else:
+                res[i] = prev = cur
+            done += 1
+            if progress is not None:
+                progress(done, len(ws))
+    return [res[i] for i in range(len(ws)) if i in res]

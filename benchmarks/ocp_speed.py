@@ -1,0 +1,79 @@
+"""Speed of the optimal-pressure-schedule OCP (a benchmark script, not a test).
+
+For N = 50, 100, 200, 400, 800: build time (NLP + IPOPT set-up), cold solve
+(from the simulated-ramp guess), iterations, warm re-solve after a 5 % change
+of the vehicle mass (primal and dual start from the previous optimum; the
+re-built problem's build time is not counted in it) and the optimal cost.  In
+the same run: the scipy SLSQP single-shooting baseline (20 knots) time and cost.
+
+Usage::
+
+    python benchmarks/ocp_speed.py [--N 50 100 ...] [--scenario railcar_laden] [--scipy-maxiter 15] [--json]
+
+``--json`` prints ``{"rows": [{"N", "build_s", "cold_solve_s", "iterations",
+"warm_solve_s", "cost"}], "scipy_baseline": {"solve_s", "cost"}}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+
+from dmu_control import baselines as B
+from dmu_control import ocp as O
+from dmu_control.scenario import load, resolve
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="railcar_laden")
+    ap.add_argument("--N", type=int, nargs="+", default=[50, 100, 200, 400, 800])
+    ap.add_argument("--scipy-knots", type=int, default=20)
+    ap.add_argument("--scipy-maxiter", type=int, default=15)
+    ap.add_argument("--no-scipy", action="store_true")
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON only")
+    a = ap.parse_args(argv)
+    sc = load(resolve(a.scenario))
+    heavier = dataclasses.replace(sc, vehicle=dataclasses.replace(sc.vehicle, mass=1.05 * sc.vehicle.mass))
+    w = O.weights_of(sc)
+    rows, extra = [], []
+    for N in a.N:
+        t0 = time.perf_counter()
+        P = O.PressureOCP(sc, N=N)
+        build = time.perf_counter() - t0
+        cold = P.solve(w)  # the default cold start (ramp guess; N > 100: refined from a solved N = 50)
+        guess = cold["guess_time_s"]
+        P2 = O.PressureOCP(heavier, N=N)
+        warm = P2.solve(w, cold["w"], cold["lam_x"], cold["lam_g"])
+        rows.append({"N": N, "build_s": build, "cold_solve_s": cold["solve_time_s"], "iterations": cold["iterations"],
+                     "warm_solve_s": warm["solve_time_s"], "cost": cold["f"]})
+        extra.append({"guess_s": guess, "status": cold["status"], "warm_iterations": warm["iterations"],
+                      "warm_status": warm["status"], "warm_cost": warm["f"], "n_variables": P.n_w,
+                      "coarse_iterations": cold.get("coarse_iterations")})
+        if not a.json:
+            r, e = rows[-1], extra[-1]
+            print(f"N={N:4d}  vars={e['n_variables']:6d}  build {r['build_s']:7.3f} s  guess {e['guess_s']:.3f} s (in cold)  "
+                  f"cold {r['cold_solve_s']:7.3f} s ({r['iterations']:3d} it, {e['status']})  "
+                  f"warm(+5 % mass) {r['warm_solve_s']:7.3f} s ({e['warm_iterations']} it, {e['warm_status']})  "
+                  f"cost {r['cost']:.6f}", flush=True)
+    out = {"rows": rows, "scipy_baseline": None}
+    if not a.no_scipy:
+        r = B.scipy_baseline(sc, n_knots=a.scipy_knots, maxiter=a.scipy_maxiter)
+        out["scipy_baseline"] = {"solve_s": r.solve_time_s, "cost": r.cost}
+        if not a.json:
+            print(f"scipy SLSQP, {a.scipy_knots} knots, single shooting: {r.solve_time_s:.1f} s, cost {r.cost:.6f}, "
+                  f"{r.n_fev} cost evaluations, {r.message!r}, final point feasible: {r.feasible}")
+            ref = next((x for x in rows if x["N"] == 200), rows[0])
+            print(f"OCP at N={ref['N']}: {r.solve_time_s / ref['cold_solve_s']:.0f}x faster than scipy, cost "
+                  f"{'<=' if ref['cost'] <= r.cost else '>'} scipy's")
+    if a.json:
+        json.dump(out, sys.stdout, indent=2)
+        print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""``dmu-control pareto SCENARIO [--gear G] [--N N] [--points K] [--t-max S] --out DIR``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from ..output import csv_text, staged_output
+from ..provenance import provenance
+from ._common import add_scenario_arg, load_scenario, positive_float, progress
+
+ORDER = 41
+
+#: ``pareto.csv`` columns (see docs/ocp.md).
+COLUMNS: tuple[str, ...] = (
+    "point", "w_jerk", "w_energy", "status", "iterations", "solve_time_s", "cost", "engagement_time_s",
+    "ocp_slip_energy_J", "ocp_peak_abs_jerk_m_s3", "ocp_rms_jerk_m_s3", "replay_slip_energy_J",
+    "replay_peak_abs_jerk_m_s3", "replay_rms_jerk_m_s3", "replay_accel_step_at_lockup_m_s2",
+    "replay_min_engine_speed_rpm", "slip_energy_rel_error", "lockup_time_error_s",
+)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("pareto", help="jerk vs slip-energy Pareto front of the optimal schedule (warm-started, "
+                                      "every point replay-validated): pareto.csv, pareto.json, figure")
+    add_scenario_arg(p)
+    p.add_argument("--gear", type=int, default=None, help="gear (1-based; default the scenario's)")
+    p.add_argument("--N", type=int, default=None, metavar="N", help="control intervals (default optimization.intervals)")
+    p.add_argument("--points", type=int, default=12, help="number of points (>= 10 recommended; default 12)")
+    p.add_argument("--w-energy-min", type=positive_float("--w-energy-min"), default=1e-3,
+                   help="smallest slip-energy weight, per kJ (w_jerk = 1; default 1e-3)")
+    p.add_argument("--w-energy-max", type=positive_float("--w-energy-max"), default=0.1,
+                   help="largest slip-energy weight, per kJ (default 0.1)")
+    p.add_argument("--t-max", type=positive_float("--t-max"), default=None, help="longest engagement time, s")
+    p.add_argument("--no-baseline", action="store_true", help="skip the best-linear-ramp reference point")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+    p.set_defaults(func=run)
+
+
+def _bar(args: Any):
+    def show(i: int, n: int) -> None:
+        if getattr(args, "quiet", False):
+            return
+        w = 30
+        k = int(round(w * i / n))
+        print(f"\r[dmu-control] pareto [{'#' * k}{'.' * (w - k)}] {i}/{n}", end="\n" if i == n else "",
+              file=sys.stderr, flush=True)
+
+    return show
+
+
+def rows_of(front: list, weights: list[float]) -> list[dict[str, Any]]:
+    rows = []
+    for i, (opt, we) in enumerate(zip(front, weights)):
+        st, m, r, v = opt.stats, opt.metrics, opt.replay, opt.validation
+        rows.append({
+            "point": i, "w_jerk": opt.weights.w_jerk, "w_energy": we, "status": st["status"],
+            "iterations": st["iterations"], "solve_time_s": st["solve_time_s"], "cost": st["cost"],
+            "engagement_time_s": m["engagement_time_s"], "ocp_slip_energy_J": m["slip_energy_J"],
+            "ocp_peak_abs_jerk_m_s3": m["peak_abs_jerk_m_s3"], "ocp_rms_jerk_m_s3": m["rms_jerk_m_s3"],
+            "replay_slip_energy_J": r["slip_energy_J"], "replay_peak_abs_jerk_m_s3": r["peak_abs_jerk_m_s3"],
+            "replay_rms_jerk_m_s3": r["rms_jerk_m_s3"],
+            "replay_accel_step_at_lockup_m_s2": r["accel_step_at_lockup_m_s2"],
+            "replay_min_engine_speed_rpm": r["min_engine_speed_rpm"],
+            "slip_energy_rel_error": v["slip_energy_rel_error"], "lockup_time_error_s": v["lockup_time_error_s"],
+        })
+    return rows
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ..baselines import best_ramp
+    from ..errors import InputError
+    from ..ocp import pareto_front
+    from ..report.figures import save
+    from ..report.ocp_figures import pareto_figure
+
+    sc = load_scenario(args)
+    if args.points < 2:
+        raise InputError("command line", "--points", f"needs at least 2 points, got {args.points}")
+    if args.w_energy_max <= args.w_energy_min:
+        raise InputError("command line", "--w-energy-max", "must exceed --w-energy-min")
+    weights = [float(v) for v in np.geomspace(args.w_energy_min, args.w_energy_max, args.points)]
+    progress(args, f"Pareto sweep of {sc.name}: {args.points} points, w_energy {weights[0]:g}..{weights[-1]:g} per kJ")
+    rejected: list[dict[str, Any]] = []
+    front = pareto_front(sc, args.gear, N=args.N, w_energy=weights, t_max=args.t_max, progress=_bar(args),
+                         rejected=rejected)
+    for r in rejected:
+        progress(args, f"point w_energy = {r['w_energy']:g} rejected: {r['reason']}")
+    need = min(10, args.points)
+    if len(front) < need:
+        from ..ocp import ReplayMismatch
+
+        raise ReplayMismatch(f"{sc.name}: only {len(front)} of {args.points} Pareto points are replay-validated "
+                             f"(need {need}); nothing exported")
+    rows = rows_of(front, [o.weights.w_energy for o in front])
+    ramp = None
+    if not args.no_baseline:
+        progress(args, "best linear ramp (reference point)")
+        ramp = best_ramp(sc, args.gear, t_max=args.t_max)
+    with staged_output(args.out) as out:
+        out.write_text("pareto.csv", csv_text({k: [r[k] for r in rows] for k in COLUMNS}))
+        out.write_json("pareto.json", {"points": rows, "rejected": rejected,
+                                       "baseline_ramp": ramp.metrics_summary if ramp is not None else None,
+                                       "provenance": provenance(sc)})
+        save(pareto_figure(rows, ramp.metrics_summary if ramp is not None else None), out.path("pareto"))
+    progress(args, f"wrote {args.out}/pareto.csv, pareto.json, pareto.png")
+    return 0
