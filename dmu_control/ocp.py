@@ -679,9 +679,11 @@ class PressureOCP:
             if warm == "robust":
                 io.update({"mu_strategy": "monotone", "mu_init": 0.1, "max_iter": 300})
             elif warm:
-                io.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
-                           "warm_start_mult_bound_push": 1e-6, "warm_start_slack_bound_push": 1e-6,
-                           "mu_init": 1e-4, "mu_strategy": "monotone"})
+                # mu_init 1e-5 / push 1e-8: an unchanged problem re-solves in 2-4 iterations, a 5 % mass
+                # change in 9-24 (measured, N = 50..200); 1e-6 / 1e-9 failed in restoration at N = 400
+                io.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-8,
+                           "warm_start_mult_bound_push": 1e-8, "warm_start_slack_bound_push": 1e-8,
+                           "mu_init": 1e-5, "mu_strategy": "monotone"})
             opts = {"expand": True, "print_time": False, "ipopt": io}
             S = ca.nlpsol("ocp", "ipopt", self._nlp, opts)
         else:

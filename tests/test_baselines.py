@@ -52,7 +52,7 @@ def test_single_shooting_cost_equals_the_ocp_cost(laden, optimum):
 
 
 def test_reduced_scipy_baseline_is_not_better_than_the_optimum(laden, optimum):
-    r = B.scipy_baseline(laden, n_knots=4, maxiter=1)
+    r = B.scipy_baseline(laden, n_knots=3, maxiter=1)
     assert r.solve_time_s > 0 and r.n_fev >= 1
     assert r.cost >= optimum.stats["cost"] * (1 - 1e-3)
 

@@ -104,7 +104,7 @@ def test_warm_start_after_a_mass_change(laden):
     P = O.PressureOCP(laden, N=50)
     cold = P.solve(O.Weights())
     again = P.solve(O.Weights(), cold["w"], cold["lam_x"], cold["lam_g"])
-    assert again["iterations"] <= 3 and again["f"] == pytest.approx(cold["f"], rel=1e-6)
+    assert again["iterations"] <= 5 and again["f"] == pytest.approx(cold["f"], rel=1e-6)
     heavier = dataclasses.replace(laden, vehicle=dataclasses.replace(laden.vehicle, mass=1.05 * laden.vehicle.mass))
     P2 = O.PressureOCP(heavier, N=50)
     warm = P2.solve(O.Weights(), cold["w"], cold["lam_x"], cold["lam_g"])
@@ -166,3 +166,23 @@ def test_cli_optimize_exports_a_schedule_simulate_reproduces(tmp_path):
     m = json.loads((sim / "metrics.json").read_text())
     assert m["lockup_time_s"] == pytest.approx(doc["replay"]["engagement_time_s"], abs=2e-3)
     assert m["slip_energy_J"] == pytest.approx(doc["replay"]["slip_energy_J"], rel=1e-4)
+
+
+def test_pareto_front_trades_jerk_for_slip_energy(laden):
+    front = O.pareto_front(laden, N=40, w_energy=[0.005, 0.03, 0.1])
+    assert len(front) == 3 and all(o.validation["ok"] for o in front)
+    assert [o.weights.w_energy for o in front] == [0.005, 0.03, 0.1]
+    E = [o.stats["cost_terms"]["slip_energy_J"] for o in front]
+    J = [o.stats["cost_terms"]["jerk_integral_m2_s5"] for o in front]
+    # a heavier energy weight buys less slip energy with more jerk (optimality, up to the solver tolerance)
+    assert all(b <= a * (1 + 1e-6) for a, b in zip(E, E[1:]))
+    assert all(b >= a * (1 - 1e-6) for a, b in zip(J, J[1:]))
+    assert E[-1] < E[0]
+
+
+@pytest.mark.slow
+def test_cli_pareto_ten_points(tmp_path):
+    out = tmp_path / "par"
+    assert main(["pareto", "railcar_laden", "--points", "10", "--out", str(out), "--quiet"]) == 0
+    lines = (out / "pareto.csv").read_text().strip().splitlines()
+    assert len(lines) == 11 and (out / "pareto.png").is_file()
