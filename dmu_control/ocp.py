@@ -83,6 +83,7 @@ SUMMARY_KEYS: tuple[str, ...] = (
     "min_engine_speed_rpm", "adhesion_utilisation", "clutch_temperature_rise_K",
 )
 
+_FATROP_TRY = bool(__import__("os").environ.get("DMU_TRY_FATROP"))
 _REG = 1e-3  # weight of the rate regularisation (keeps the rate profile unique where the cost is flat)
 _KJ = 1e3
 
@@ -463,6 +464,13 @@ class PressureOCP:
         self.solver_name = solver or o.solver
         if self.solver_name not in SOLVERS:
             raise ModelError(f"unknown NLP solver {self.solver_name!r} (use {', '.join(SOLVERS)})")
+        if self.solver_name == "fatrop" and not _FATROP_TRY:
+            # Measured with CasADi 3.8.2 (set DMU_TRY_FATROP=1 to repeat it): fatrop's structure detection
+            # needs the decision vector stage by stage (x0, u0, x1, ...) with only stage-to-stage couplings;
+            # the free sub-phase durations couple every stage and it refuses the problem, after printing a
+            # warning per constraint row.
+            raise ModelError("the fatrop solver cannot take this OCP (its structure detection needs a stage-wise "
+                             "NLP without global variables such as the free engagement time); use --solver ipopt")
         self.rate = cl.max_pressure_rate if cl.max_pressure_rate > 0 else (cl.max_pressure - cl.kiss_pressure) / 0.05
         self.e_max = slip_energy_limit(sc) if energy_limit is None else float(energy_limit)
         self.w_min = min_engine_speed(sc)

@@ -186,3 +186,11 @@ def test_cli_pareto_ten_points(tmp_path):
     assert main(["pareto", "railcar_laden", "--points", "10", "--out", str(out), "--quiet"]) == 0
     lines = (out / "pareto.csv").read_text().strip().splitlines()
     assert len(lines) == 11 and (out / "pareto.png").is_file()
+
+
+def test_fatrop_is_refused_in_one_line(tmp_path, capsys):
+    rc = main(["optimize", "railcar_laden", "--solver", "fatrop", "--no-baseline", "--out", str(tmp_path / "f"),
+               "--quiet"])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "fatrop" in err[0] and "ipopt" in err[0]
