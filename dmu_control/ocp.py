@@ -691,7 +691,9 @@ class PressureOCP:
                 # change in 9-24 (measured, N = 50..200); 1e-6 / 1e-9 failed in restoration at N = 400
                 io.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-8,
                            "warm_start_mult_bound_push": 1e-8, "warm_start_slack_bound_push": 1e-8,
-                           "mu_init": 1e-5, "mu_strategy": "monotone"})
+                           "mu_init": 1e-5, "mu_strategy": "monotone",
+                           # a warm start that goes wrong is cut short; the caller retries cold
+                           "max_wall_time": 10.0 + 0.05 * self.N})
             opts = {"expand": True, "print_time": False, "ipopt": io}
             S = ca.nlpsol("ocp", "ipopt", self._nlp, opts)
         else:
