@@ -95,9 +95,13 @@ def compare(sc: Scenario, gear: int | None = None, *, ramp: PressureSchedule | N
     optimal : PressureSchedule, optional
         The optimal schedule; the case is left out when None.
     t_end : float, optional
-        Simulated time, s (default the scenario's).
+        Simulated time, s (default the scenario's, or ``optimization.t_max`` + 1.5 s
+        when that is longer, so that every case shows its lock-up).
     """
     g = sc.gearbox.gear if gear is None else gear
+    if t_end is None:  # long enough to show the lock-up of a schedule designed for optimization.t_max
+        opt = getattr(sc, "optimization", None)
+        t_end = max(sc.simulation.t_end, (opt.t_max + 1.5) if opt is not None else 0.0)
     cases = [run_case(sc, "flexible", g, None, t_end), run_case(sc, "lamellar_ramp", g, ramp, t_end)]
     if optimal is not None:
         cases.append(run_case(sc, "lamellar_optimal", g, optimal, t_end))

@@ -39,13 +39,15 @@ class ReportSettings:
     """
 
     quick: bool = False
-    ocp_N: int = 100
+    ocp_N: int | None = None  # None: the scenario's optimization.intervals
     pareto_points: int = 10
+    robustness_samples: int = 24
+    workers: int = 2
     decimate: int = 5  # keep every n-th sample in the report's CSVs (events always kept)
 
     @classmethod
     def reduced(cls) -> ReportSettings:
-        return cls(quick=True, ocp_N=40, pareto_points=3, decimate=10)
+        return cls(quick=True, ocp_N=40, pareto_points=3, robustness_samples=4, workers=1, decimate=10)
 
 
 def _nolog(msg: str) -> None:
@@ -93,7 +95,7 @@ def _params_section(sc: Scenario) -> Section:
     units = units_of_fields()
     d = sc.to_dict()
     rows = []
-    for sec in ("engine", "coupling", "clutch", "hydraulics", "gearbox", "vehicle", "simulation", "comfort"):
+    for sec in [k for k in d if isinstance(d[k], dict) and k not in ("paper", "units", "meta")]:
         obj = d.get(sec)
         if not obj:
             continue
@@ -179,6 +181,24 @@ def _comparison_section(st: Staging, sc: Scenario, cases: list[Any]) -> Section:
     )
 
 
+def launches_from_running_engine(sc: Scenario) -> bool:
+    """Whether the scenario is a friction launch the schedule design applies to.
+
+    The optimal schedule, its baselines and the closed loop design the slip
+    phase of a clutch closing on a *running* engine; the paper's start-up
+    (eq. 11) starts the engine and the car together from rest.
+    """
+    return sc.clutch is not None and sc.engine.initial_speed > 0
+
+
+def _no_ocp_section(sc: Scenario) -> Section:
+    return Section("Optimal pressure schedule", anchor="schedule").add(Para(
+        f"Not applicable to `{sc.name}`: the schedule design (and its Pareto front, solver statistics and "
+        "robustness study) optimises the slip phase of a clutch closing on a running engine, while this "
+        "scenario starts engine and car together from rest (the paper's eq. 11, engine initial speed 0). "
+        "The comparison below uses the scenario's own `[pressure]` schedule."))
+
+
 def _provenance_section(sc: Scenario, timings: dict[str, float]) -> Section:
     prov = provenance(sc)
     rows = [[k, str(v)] for k, v in prov["versions"].items()]
@@ -216,15 +236,25 @@ def build_report(sc: Scenario, out_dir: str, settings: ReportSettings | None = N
         done = stage("linear analysis (modes, Bode, Campbell)")
         sections += sections_linear.sections(st, sc, _fig)
         done()
-        done = stage("optimal pressure schedule, baselines and Pareto front")
-        ocp_secs, ramp, optimal = sections_ocp.sections(st, sc, gear, settings, _fig, log)
-        done()
+        if launches_from_running_engine(sc):
+            done = stage("optimal pressure schedule, baselines and Pareto front")
+            ocp_secs, ramp, optimal = sections_ocp.sections(st, sc, gear, settings, _fig, log)
+            done()
+        else:
+            ocp_secs, ramp, optimal = [_no_ocp_section(sc)], None, None
         done = stage("start-up simulations and comfort comparison")
         cases = compare(sc, gear, ramp=ramp, optimal=optimal)
         sections.append(_startup_section(st, sc, cases, settings))
         sections += ocp_secs
         sections.append(_comparison_section(st, sc, cases))
         done()
+        if launches_from_running_engine(sc):
+            from .robustness_figures import robustness_section
+
+            done = stage(f"robustness study ({settings.robustness_samples} sampled vehicles)")
+            sections.append(robustness_section(st, sc, _fig, schedule=optimal, n_samples=settings.robustness_samples,
+                                               workers=settings.workers))
+            done()
         sections.append(_provenance_section(sc, timings))
         title = f"dmu-control report: {sc.name}"
         st.write_text("report.md", to_markdown(title, sections))

@@ -54,7 +54,9 @@ def sections(st: Staging, sc: Scenario, save: FigSaver) -> list[Section]:
     grids = []
     for lm, r in zip(models, table["gears"]):
         el = [m for m in r["modes"] if not m["rigid_body"]]
-        omega = frequency_grid([m["freq_hz"] for m in el], [m["damping_ratio"] for m in el], 2000)
+        # 600 points per gear (dense around the modes) keep the report's data small;
+        # `dmu-control bode` uses 2000
+        omega = frequency_grid([m["freq_hz"] for m in el], [m["damping_ratio"] for m in el], 600)
         grids.append(omega)
         data = frequency_response_data(lm, omega, BODE_PAIRS)
         cols = frequency_response_columns(data)

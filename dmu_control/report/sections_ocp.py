@@ -1,0 +1,124 @@
+"""Report sections of the optimal pressure schedule, its Pareto front and the solver statistics."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ..baselines import best_ramp
+from ..cli.optimize import schedule_document
+from ..cli.pareto import COLUMNS as PARETO_COLUMNS
+from ..cli.pareto import rows_of
+from ..ocp import SUMMARY_KEYS, optimize_schedule, pareto_front
+from ..output import Staging, csv_text
+from ..scenario import Scenario
+from ..schedule import PressureSchedule, to_csv_text
+from .document import Figure, Para, Section, Table
+from .ocp_figures import jerk_figure, pareto_figure, pressure_figure, slip_power_figure, speeds_figure
+
+FigSaver = Callable[[Staging, Any, str], str]
+
+_LABELS = {
+    "engagement_time_s": ("engagement (lock-up) time", "s", "{:.3f}"),
+    "slip_energy_J": ("slip energy", "J", "{:.0f}"),
+    "peak_abs_jerk_m_s3": ("peak |jerk|", "m/s³", "{:.3f}"),
+    "rms_jerk_m_s3": ("RMS jerk", "m/s³", "{:.3f}"),
+    "accel_step_at_lockup_m_s2": ("acceleration step at lock-up", "m/s²", "{:.4f}"),
+    "min_engine_speed_rpm": ("minimum engine speed", "rpm", "{:.0f}"),
+    "adhesion_utilisation": ("adhesion utilisation", "1", "{:.3f}"),
+    "clutch_temperature_rise_K": ("clutch temperature rise", "K", "{:.2f}"),
+}
+
+
+def _f(v: Any, fmt: str) -> str:
+    return "—" if v is None else fmt.format(v)
+
+
+def _bar(log: Callable[[str], None]) -> Callable[[int, int], None]:
+    def show(i: int, n: int) -> None:
+        w = 30
+        k = int(round(w * i / n))
+        print(f"\r[dmu-control]   pareto [{'#' * k}{'.' * (w - k)}] {i}/{n}", end="\n" if i == n else "",
+              file=sys.stderr, flush=True)
+
+    return show
+
+
+def sections(st: Staging, sc: Scenario, gear: int, settings: Any, save: FigSaver, log: Callable[[str], None],
+             *, show_bar: bool = True) -> tuple[list[Section], PressureSchedule, PressureSchedule]:
+    """Optimal schedule (with replay check and baselines), Pareto front and solver statistics.
+
+    Returns the sections, the best linear ramp and the optimal schedule (the
+    comfort comparison replays both).
+    """
+    log("  best linear ramp (grid search)")
+    ramp = best_ramp(sc, gear)
+    log("  optimal-control problem")
+    opt = optimize_schedule(sc, gear, N=settings.ocp_N)
+    doc = schedule_document(opt, sc, ramp)
+    st.write_text("schedule.csv", to_csv_text(opt.schedule))
+    st.write_json("schedule.json", doc)
+
+    sec = Section("Optimal pressure schedule", anchor="schedule")
+    sec.add(Para("The slip phase is an optimal-control problem on the lamellar drive (the simulator's equations, "
+                 "evaluated with CasADi symbols): control is the pressure-command rate; cost weighted ∫ jerk² dt "
+                 "+ slip energy; limits 0 ≤ p ≤ p_max, |ṗ| ≤ ṗ_max, engine speed above the stall margin, slip ≥ 0, "
+                 "traction within adhesion, slip energy limit, free engagement time ≤ T_max; it ends at lock-up "
+                 "with equal accelerations on both clutch sides (no lurch), then the pressure rises to the static "
+                 "safety margin. The exported schedule is replayed in the event-exact simulator; the replay must "
+                 "agree on slip energy within 2 % and on the lock-up time within one interval."))
+    rows = []
+    for k in SUMMARY_KEYS:
+        label, unit, fmt = _LABELS.get(k, (k, "", "{:.4g}"))
+        rows.append([label, unit, _f(opt.metrics.get(k), fmt), _f(opt.replay.get(k), fmt),
+                     _f(ramp.metrics_summary.get(k), fmt)])
+    sec.add(Table(["quantity", "unit", "OCP prediction", "replay (simulator)", "best linear ramp"], rows,
+                  "Optimum predicted by the OCP, its event-exact replay, and the best linear ramp."))
+    imp = doc.get("improvement_over_ramp") or {}
+    sec.add(Para(f"Replayed peak |jerk| is {_f(imp.get('peak_abs_jerk_ratio'), '{:.3f}')} × the best ramp's, slip "
+                 f"energy {_f(imp.get('slip_energy_ratio'), '{:.3f}')} ×. Replay check: slip energy error "
+                 f"{_f(opt.validation.get('slip_energy_rel_error'), '{:.2%}')}, lock-up time error "
+                 f"{_f(opt.validation.get('lockup_time_error_s'), '{:.4f}')} s. Active constraints: "
+                 f"{', '.join(opt.active_constraints) or 'none'}."))
+    for name, fn, cap in (("schedule_pressure", pressure_figure, "Pressure command and actual pressure"),
+                          ("schedule_speeds", speeds_figure, "Clutch input and output speeds"),
+                          ("schedule_jerk", jerk_figure, "Vehicle jerk (from the model)"),
+                          ("schedule_slip_power", slip_power_figure, "Clutch slip power")):
+        path = save(st, fn(opt, ramp), name)
+        sec.add(Figure(path, f"{cap}: optimal (replay, OCP nodes) vs best linear ramp.",
+                       ["schedule.csv", "schedule.json"]))
+
+    log(f"  Pareto front ({settings.pareto_points} points)")
+    weights = [float(v) for v in np.geomspace(1e-3, 0.1, settings.pareto_points)]
+    rejected: list[dict[str, Any]] = []
+    front = pareto_front(sc, gear, N=settings.ocp_N, w_energy=weights, rejected=rejected,
+                         progress=_bar(log) if show_bar else None)
+    prow = rows_of(front, [o.weights.w_energy for o in front])
+    st.write_text("pareto.csv", csv_text({k: [r[k] for r in prow] for k in PARETO_COLUMNS}))
+    st.write_json("pareto.json", {"points": prow, "rejected": rejected, "baseline_ramp": ramp.metrics_summary})
+    par = Section("Pareto front: jerk vs slip energy", anchor="pareto")
+    path = save(st, pareto_figure(prow, ramp.metrics_summary), "pareto")
+    par.add(Figure(path, f"{len(prow)} warm-started optima, each replay-validated, and the best ramp.",
+                   ["pareto.csv", "pareto.json"]))
+    par.add(Table(["w_energy [1/kJ]", "replay slip energy [J]", "replay peak |jerk| [m/s³]",
+                   "replay RMS jerk [m/s³]", "engagement [s]"],
+                  [[f"{r['w_energy']:.3g}", f"{r['replay_slip_energy_J']:.0f}",
+                    f"{r['replay_peak_abs_jerk_m_s3']:.3f}", f"{r['replay_rms_jerk_m_s3']:.3f}",
+                    _f(r["engagement_time_s"], "{:.3f}")] for r in prow]))
+    if rejected:
+        par.add(Para("Rejected points: " + "; ".join(f"w_energy {r['w_energy']:.3g}: {r['reason']}"
+                                                       for r in rejected)))
+
+    s = opt.stats
+    stats = Section("Solver statistics", anchor="solver")
+    stats.add(Table(["quantity", "value"], [
+        ["solver", str(s["solver"])], ["status", str(s["status"])], ["intervals N (slip phase)", str(s["N"])],
+        ["iterations", str(s["iterations"])], ["build time [s]", f"{s['build_time_s']:.3f}"],
+        ["solve time [s]", f"{s['solve_time_s']:.3f}"], ["cost", f"{s['cost']:.6g}"],
+        ["Pareto: total solve time [s]", f"{sum(r['solve_time_s'] for r in prow):.3f}"],
+        ["Pareto: iterations per point", ", ".join(str(r["iterations"]) for r in prow)],
+    ], "IPOPT (MUMPS) on the collocation NLP; Pareto points are warm-started from their neighbour."))
+    return [sec, par, stats], ramp.schedule, opt.schedule
