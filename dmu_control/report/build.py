@@ -91,6 +91,16 @@ def _fig(st: Staging, fig: Any, name: str) -> str:
     return f"figures/{name}.png"
 
 
+_PAPER_UNITS = {"I1": "kg m²", "I2": "kg m²", "I3": "kg m²", "m_t": "kg", "R": "m", "i_g": "1", "i_dg": "1",
+                "k": "N m/rad", "c": "N m s/rad", "b1": "N m s/rad", "b2": "N m s/rad", "S": "m²", "f": "1",
+                "n": "1", "R_c": "m", "p_max": "Pa"}
+
+
+def _pretty_unit(u: str) -> str:
+    """``kg*m**2`` -> ``kg m²`` for the tables."""
+    return u.replace("**2", "²").replace("**3", "³").replace("*", " ")
+
+
 def _params_section(sc: Scenario) -> Section:
     units = units_of_fields()
     d = sc.to_dict()
@@ -106,13 +116,13 @@ def _params_section(sc: Scenario) -> Section:
                 val = f"{v:.6g}"
             else:
                 val = str(v)
-            rows.append([f"{sec}.{k}", val, units.get(f"{sec}.{k}", "")])
+            rows.append([f"{sec}.{k}", val, _pretty_unit(units.get(f"{sec}.{k}", ""))])
     paper = [[k, (", ".join(f"{x:.6g}" for x in v) if isinstance(v, list) else
-                  ("—" if v is None else f"{v:.6g}"))] for k, v in sc.paper().items()]
+                  ("—" if v is None else f"{v:.6g}")), _PAPER_UNITS.get(k, "")] for k, v in sc.paper().items()]
     return Section("Scenario and resolved parameters", anchor="parameters").add(
         Para(f"Scenario `{sc.name}` ({sc.meta.description}). Case: {sc.meta.clutch_case}. "
              f"Start-up gear {sc.gearbox.gear}, i_t = {sc.i_t():.4g}. All values resolved to SI units."),
-        Table(["paper symbol", "value (SI)"], paper, "The paper's symbols (eq. 2–10)."),
+        Table(["paper symbol", "value", "unit"], paper, "The paper's symbols (eq. 2–10)."),
         Table(["key", "value", "unit"], rows, "Every resolved parameter."),
     )
 
