@@ -843,7 +843,9 @@ class PressureOCP:
             ``w``, ``lam_x``, ``lam_g``, ``f``, ``status``, ``success``,
             ``iterations``, ``solve_time_s``, ``warm``.
         """
-        warm = lam_g0 is not None and self.solver_name == "ipopt"
+        # Dual warm starts stall MUMPS's first factorisation above N = 200 (measured: no iteration within
+        # 40 s at N = 400, even for an unchanged problem); there the previous optimum is a primal start only.
+        warm = lam_g0 is not None and self.solver_name == "ipopt" and self.N <= 200
         S = self._solver("robust" if robust and not warm and self.solver_name == "ipopt" else warm)
         t_guess = time.perf_counter()
         info: dict[str, Any] = {}
