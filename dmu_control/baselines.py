@@ -241,8 +241,7 @@ def scipy_baseline(sc: Scenario, gear: int | None = None, *, n_knots: int = 20, 
     -------
     ScipyResult
     """
-    from .ocp import (_REG, breakaway_pressure, hold_pressure, min_engine_speed, settings, slip_energy_limit,
-                      weights_of)
+    from .ocp import _REG, breakaway_pressure, hold_pressure, min_engine_speed, settings, slip_energy_limit, weights_of
 
     o = settings(sc)
     wts = weights or weights_of(sc)
@@ -287,7 +286,7 @@ def scipy_baseline(sc: Scenario, gear: int | None = None, *, n_knots: int = 20, 
 
     def shoot(tk: np.ndarray, knots: np.ndarray) -> dict[str, Any]:
         T = float(tk[-1])
-        sched = lambda t: float(np.interp(t, tk, knots))  # noqa: E731
+        sched = lambda t: float(np.interp(t, tk, knots))
         y0 = np.concatenate([x_init, [0.0, 0.0]])
         r1 = solve_ivp(lambda t, y: full(t, y, m_slip, sched), (0.0, T), y0, method="RK45", rtol=1e-6,
                        atol=1e-6, max_step=0.02)
@@ -295,7 +294,7 @@ def scipy_baseline(sc: Scenario, gear: int | None = None, *, n_knots: int = 20, 
         evT = ch.evaluate(NUMPY, T, list(yT[:nd]), {"p_cmd": sched(T)}, m_slip)
         slip_T = float(evT["slip"]["clutch"])
         sdot_T = float(evT["alpha"][clutch.a] - evT["alpha"][clutch.b])
-        hold = lambda t: float(knots[-1])  # noqa: E731
+        hold = lambda t: float(knots[-1])
         r2 = solve_ivp(lambda t, y: full(t, y, m_stuck, hold), (T, T + o.settle_time), yT, method="RK45",
                        rtol=1e-6, atol=1e-6, max_step=0.02)
         w_eng = np.concatenate([r1.y[nc + ch.cluster_of[0]], r2.y[nc + ch.cluster_of[0]]])
@@ -330,7 +329,7 @@ def scipy_baseline(sc: Scenario, gear: int | None = None, *, n_knots: int = 20, 
         Tg = 0.85 * t_max
         r = min(2.0 * drive.J2 * sc.engine.initial_speed / (k * Tg**2), rate)
         x0 = np.concatenate([[Tg], np.full(n, r * Tg / n / BAR)])
-    dmax = lambda z: rate * z[0] / n / BAR  # noqa: E731
+    dmax = lambda z: rate * z[0] / n / BAR
     cons = [
         {"type": "eq", "fun": lambda z: [sim(z)["slip_T"] / 10.0, sim(z)["sdot_T"] / 10.0]},
         {"type": "ineq", "fun": lambda z: np.concatenate([dmax(z) - z[1:], dmax(z) + z[1:]])},

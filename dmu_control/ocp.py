@@ -732,7 +732,7 @@ class PressureOCP:
 
     def guess_from_simulation(self, res: SimulationResult, t_lock: float) -> np.ndarray:
         """Decision vector sampled from a simulated (ramp) start-up that locks up at ``t_lock``."""
-        L, N, N2, d = self.L, self.N, self.N2, self.d
+        L, _N, N2, d = self.L, self.N, self.N2, self.d
         t = res.t
         keep = np.concatenate([[True], np.diff(t) > 0])
         t, X = t[keep], res.x[:, keep]
@@ -828,7 +828,7 @@ class PressureOCP:
         """A guess from a simulated linear ramp that locks up well within ``T_max``."""
         from .baselines import guess_ramp
 
-        sched, res, t_lock = guess_ramp(self.drive, self.p0, self.p_hold, self.t_max, self.T2)
+        _sched, res, t_lock = guess_ramp(self.drive, self.p0, self.p_hold, self.t_max, self.T2)
         return self.guess_from_simulation(res, t_lock)
 
     # -- solving ------------------------------------------------------------------
@@ -926,7 +926,6 @@ class PressureOCP:
         for tag, lam, lo, hi in zip(self.g_tags, lg, self.lbg, self.ubg):
             if lo != hi and abs(lam) > tol and tag not in out:
                 out.append(tag)
-        d = self.unpack(sol["w"])
         lx = sol["lam_x"]
         if np.any(np.abs(self._get(lx, "U")) > tol):
             out.append("|dp/dt| <= max_pressure_rate")

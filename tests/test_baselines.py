@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -36,7 +38,7 @@ def test_best_ramp_is_the_feasible_minimum_and_faster_ramps_lock_up_sooner(laden
     assert r.metrics["lockup_time_s"] <= laden.optimization.t_max
     # physics: more pressure rate, earlier lock-up (same start offset)
     locks = [g["engagement_time_s"] for g in r.grid if g["offset_bar"] == 0.0 and g["engagement_time_s"]]
-    assert len(locks) >= 3 and all(b < a for a, b in zip(locks, locks[1:]))
+    assert len(locks) >= 3 and all(b < a for a, b in itertools.pairwise(locks))
     # the too-aggressive ramps are rejected for the stall margin, not silently kept
     assert any("engine speed" in g["violations"] for g in r.grid)
 

@@ -4,6 +4,7 @@ infeasible designs and the optimize CLI."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 
 import numpy as np
@@ -175,8 +176,8 @@ def test_pareto_front_trades_jerk_for_slip_energy(laden):
     E = [o.stats["cost_terms"]["slip_energy_J"] for o in front]
     J = [o.stats["cost_terms"]["jerk_integral_m2_s5"] for o in front]
     # a heavier energy weight buys less slip energy with more jerk (optimality, up to the solver tolerance)
-    assert all(b <= a * (1 + 1e-6) for a, b in zip(E, E[1:]))
-    assert all(b >= a * (1 - 1e-6) for a, b in zip(J, J[1:]))
+    assert all(b <= a * (1 + 1e-6) for a, b in itertools.pairwise(E))
+    assert all(b >= a * (1 - 1e-6) for a, b in itertools.pairwise(J))
     assert E[-1] < E[0]
 
 

@@ -44,7 +44,7 @@ def _bar(args: Any):
         if getattr(args, "quiet", False):
             return
         w = 30
-        k = int(round(w * i / n))
+        k = round(w * i / n)
         print(f"\r[dmu-control] pareto [{'#' * k}{'.' * (w - k)}] {i}/{n}", end="\n" if i == n else "",
               file=sys.stderr, flush=True)
 

@@ -12,11 +12,11 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+from matplotlib.figure import Figure
 
-from ..units import BAR, RPM  # noqa: E402
-from .figures import STYLE  # noqa: E402
+from ..units import BAR, RPM
+from .figures import STYLE
 
 
 def _lockup(ax: Any, t: float | None) -> None:
