@@ -41,6 +41,6 @@ def run(args: argparse.Namespace) -> int:
     for sc, out in jobs:
         t0 = time.perf_counter()
         progress(args, f"report of {sc.name} -> {out}")
-        build_report(sc, str(out), settings, log=lambda m: progress(args, f"  {m}"))
+        build_report(sc, str(out), settings, log=lambda m: progress(args, f"  {m}"), progress_bar=not args.quiet)
         progress(args, f"wrote {out}/index.html and report.md in {time.perf_counter() - t0:.1f} s")
     return 0

@@ -222,7 +222,8 @@ def _provenance_section(sc: Scenario, timings: dict[str, float]) -> Section:
     )
 
 
-def build_report(sc: Scenario, out_dir: str, settings: ReportSettings | None = None, log: Log = _nolog) -> None:
+def build_report(sc: Scenario, out_dir: str, settings: ReportSettings | None = None, log: Log = _nolog,
+                 progress_bar: bool = False) -> None:
     """Write the full report of a scenario into ``out_dir`` (atomically).
 
     Writes ``index.html``, ``report.md``, ``comparison.json``, ``comparison.md``
@@ -250,7 +251,8 @@ def build_report(sc: Scenario, out_dir: str, settings: ReportSettings | None = N
         done()
         if launches_from_running_engine(sc):
             done = stage("optimal pressure schedule, baselines and Pareto front")
-            ocp_secs, ramp, optimal = sections_ocp.sections(st, sc, gear, settings, _fig, log)
+            ocp_secs, ramp, optimal = sections_ocp.sections(st, sc, gear, settings, _fig, log,
+                                                            show_bar=progress_bar)
             done()
         else:
             ocp_secs, ramp, optimal = [_no_ocp_section(sc)], None, None
