@@ -304,6 +304,38 @@ class Env:
 # --------------------------------------------------------------------------
 
 
+def ratio_components(n: int, adj: Mapping[int, Sequence[tuple[int, float]]],
+                     rtol: float = 1e-12) -> tuple[list[int] | None, list[float], int]:
+    """Connected components of a graph of speed ratios.
+
+    ``adj[i]`` lists ``(j, r)`` meaning ``omega_j = r * omega_i``.  Returns the
+    component of every node, its speed per unit speed of the component's first
+    node, and the number of components; ``None`` as the first item when a loop
+    has inconsistent ratios.  Used for gears (clusters) and for stuck clutches
+    (groups of the linear analysis).
+    """
+    comp = [-1] * n
+    scale = [1.0] * n
+    nc = 0
+    ok = True
+    for root in range(n):
+        if comp[root] >= 0:
+            continue
+        comp[root], scale[root] = nc, 1.0
+        stack = [root]
+        while stack:
+            i = stack.pop()
+            for j, r in adj[i]:
+                sj = scale[i] * r
+                if comp[j] < 0:
+                    comp[j], scale[j] = nc, sj
+                    stack.append(j)
+                elif abs(scale[j] - sj) > rtol * abs(sj):
+                    ok = False
+        nc += 1
+    return (comp if ok else None), scale, nc
+
+
 @dataclass
 class Chain:
     """A torsional chain built from elements; see :class:`ChainBuilder`.
@@ -363,29 +395,14 @@ class Chain:
 
     def _build_clusters(self) -> None:
         n = len(self.inertias)
-        cluster = [-1] * n
-        ratio = [1.0] * n
         adj: dict[int, list[tuple[int, float]]] = {i: [] for i in range(n)}
         for g in self.gears:
             ia, ib = self._index[g.a], self._index[g.b]
             adj[ia].append((ib, 1.0 / g.ratio))  # omega_b = omega_a / ratio
             adj[ib].append((ia, g.ratio))
-        nc = 0
-        for root in range(n):
-            if cluster[root] >= 0:
-                continue
-            cluster[root], ratio[root] = nc, 1.0
-            stack = [root]
-            while stack:
-                i = stack.pop()
-                for j, r in adj[i]:
-                    rj = ratio[i] * r
-                    if cluster[j] < 0:
-                        cluster[j], ratio[j] = nc, rj
-                        stack.append(j)
-                    elif abs(ratio[j] - rj) > 1e-12 * abs(rj):
-                        raise ModelError("gears form a loop with inconsistent ratios")
-            nc += 1
+        cluster, ratio, nc = ratio_components(n, adj)
+        if cluster is None:
+            raise ModelError("gears form a loop with inconsistent ratios")
         self.n_clusters = nc
         self.cluster_of = cluster
         self.ratio_of = ratio

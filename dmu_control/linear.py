@@ -42,7 +42,7 @@ import control
 import numpy as np
 import scipy.linalg
 
-from .chain import BACKWARD, CASADI, FORWARD, NUMPY, STUCK, Chain
+from .chain import BACKWARD, CASADI, FORWARD, NUMPY, STUCK, Chain, ratio_components
 from .engine import full_load_table, governor_torque
 from .errors import ModelError
 from .powertrain import Drive, build_drive
@@ -113,21 +113,9 @@ def _groups(chain: Chain, modes: Sequence[int]) -> tuple[np.ndarray, list[str]]:
             a, b = int(nz[0]), int(nz[1])
             adj[a].append((b, -row[a] / row[b]))  # row_a w_a + row_b w_b = 0
             adj[b].append((a, -row[b] / row[a]))
-    scale = [0.0] * nc
-    group = [-1] * nc
-    ng = 0
-    for root in range(nc):
-        if group[root] >= 0:
-            continue
-        group[root], scale[root] = ng, 1.0
-        stack = [root]
-        while stack:
-            i = stack.pop()
-            for j, s in adj[i]:
-                if group[j] < 0:
-                    group[j], scale[j] = ng, scale[i] * s
-                    stack.append(j)
-        ng += 1
+    # inconsistent loops are caught below by the G @ N check (with a tolerance fit for G's scale)
+    group, scale, ng = ratio_components(nc, adj, rtol=float("inf"))
+    assert group is not None
     N = np.zeros((nc, ng))
     for c in range(nc):
         N[c, group[c]] = scale[c]
