@@ -312,7 +312,7 @@ class Simulator:
     """
 
     def __init__(self, drive: Drive, *, rtol: float | None = None, output_step: float | None = None,
-                 method: str = "cvodes", dt: float = 1e-5, chunk: float = 0.5,
+                 method: str = "cvodes", dt: float = 1e-5, chunk: float = 0.25,
                  held_inputs: Sequence[str] = ()) -> None:
         sc = drive.scenario
         self.drive = drive
