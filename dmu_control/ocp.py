@@ -1116,13 +1116,16 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
 def pareto_front(sc: Scenario, gear: int | None = None, *, n_points: int = 12, N: int | None = None,
                  w_energy: Sequence[float] | None = None, t_max: float | None = None, solver: str | None = None,
                  progress: Callable[[int, int], None] | None = None,
-                 rejected: list[dict[str, Any]] | None = None) -> list[OptimalSchedule]:
+                 rejected: list[dict[str, Any]] | None = None,
+                 warm: OptimalSchedule | None = None) -> list[OptimalSchedule]:
     """Jerk vs slip-energy trade-off: a warm-started sweep of ``w_energy`` at ``w_jerk = 1``.
 
     Every point is replay-validated.  A point whose replay does not confirm
     it raises :class:`ReplayMismatch`, unless a list ``rejected`` is given:
     then it is recorded there (weight and reason) and left out of the front.
-    Points are returned in increasing ``w_energy``.
+    Points are returned in increasing ``w_energy``.  ``warm``, an optimum of
+    the same problem size (e.g. at the default weights), warm-starts the first
+    point too, which saves its cold solve.
     """
     if w_energy is None:
         w_energy = list(np.geomspace(1e-3, 0.3, n_points))
@@ -1134,7 +1137,7 @@ def pareto_front(sc: Scenario, gear: int | None = None, *, n_points: int = 12, N
     res: dict[int, OptimalSchedule] = {}
     done = 0
     for order in (range(i0, len(ws)), range(i0 - 1, -1, -1)):
-        prev = res.get(i0) if order.start == i0 - 1 else None
+        prev = res.get(i0, warm) if order.start == i0 - 1 else warm
         for i in order:
             try:
                 cur = optimize_schedule(sc, weights=Weights(1.0, ws[i], 0.0), ocp=ocp, warm=prev)

@@ -40,16 +40,16 @@ class ReportSettings:
 
     quick: bool = False
     ocp_N: int | None = None  # None: the scenario's optimization.intervals
-    pareto_points: int = 10
-    pareto_N: int = 50  # the front's points on a coarser grid: 10 warm solves in ~10 s instead of ~50 s
+    # the report's front: 5 points (w_energy 1e-3..0.1 per kJ, the middle one the default weight) warm-started
+    # from the optimum, ~25 s; `dmu-control pareto` computes >= 10
+    pareto_points: int = 5
     robustness_samples: int = 24
     workers: int = 2
     decimate: int = 5  # keep every n-th sample in the report's CSVs (events always kept)
 
     @classmethod
     def reduced(cls) -> ReportSettings:
-        return cls(quick=True, ocp_N=40, pareto_points=3, pareto_N=40, robustness_samples=4, workers=1,
-                   decimate=10)
+        return cls(quick=True, ocp_N=40, pareto_points=3, robustness_samples=4, workers=1, decimate=10)
 
 
 def _nolog(msg: str) -> None:

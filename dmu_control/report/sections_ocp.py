@@ -94,14 +94,15 @@ def sections(st: Staging, sc: Scenario, gear: int, settings: Any, save: FigSaver
     log(f"  Pareto front ({settings.pareto_points} points)")
     weights = [float(v) for v in np.geomspace(1e-3, 0.1, settings.pareto_points)]
     rejected: list[dict[str, Any]] = []
-    front = pareto_front(sc, gear, N=settings.pareto_N, w_energy=weights, rejected=rejected,
-                         progress=_bar(log) if show_bar else None)
+    # same grid as the optimum, every point warm-started from it (no cold solve)
+    front = pareto_front(sc, gear, N=opt.stats["N"], w_energy=weights, rejected=rejected,
+                         progress=_bar(log) if show_bar else None, warm=opt)
     prow = rows_of(front, [o.weights.w_energy for o in front])
     st.write_text("pareto.csv", csv_text({k: [r[k] for r in prow] for k in PARETO_COLUMNS}))
     st.write_json("pareto.json", {"points": prow, "rejected": rejected, "baseline_ramp": ramp.metrics_summary})
     par = Section("Pareto front: jerk vs slip energy", anchor="pareto")
     path = save(st, pareto_figure(prow, ramp.metrics_summary), "pareto")
-    par.add(Figure(path, f"{len(prow)} warm-started optima (N = {settings.pareto_N}), each replay-validated, "
+    par.add(Figure(path, f"{len(prow)} warm-started optima (N = {opt.stats['N']}), each replay-validated, "
                    "and the best ramp.",
                    ["pareto.csv", "pareto.json"]))
     par.add(Table(["w_energy [1/kJ]", "replay slip energy [J]", "replay peak |jerk| [m/s³]",
