@@ -13,8 +13,9 @@ import json
 import math
 import os
 import shutil
+import sys
 import tempfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -101,3 +102,17 @@ def staged_output(out_dir: str | Path) -> Iterator[Staging]:
                 os.replace(src, dst)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def text_progress(label: str, enabled: bool = True) -> Callable[[int, int], None] | None:
+    """A one-line progress bar on stderr, ``callback(done, total)``; None when disabled."""
+    if not enabled:
+        return None
+
+    def show(i: int, n: int) -> None:
+        w = 30
+        k = round(w * i / n)
+        print(f"\r[dmu-control] {label} [{'#' * k}{'.' * (w - k)}] {i}/{n}", end="\n" if i == n else "",
+              file=sys.stderr, flush=True)
+
+    return show

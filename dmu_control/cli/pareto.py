@@ -3,22 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from typing import Any
 
-from ..output import csv_text, staged_output
+from ..ocp_results import PARETO_COLUMNS as COLUMNS
+from ..ocp_results import pareto_rows as rows_of
+from ..output import csv_text, staged_output, text_progress
 from ..provenance import provenance
 from ._common import add_scenario_arg, load_scenario, positive_float, progress
 
 ORDER = 41
-
-#: ``pareto.csv`` columns (see docs/ocp.md).
-COLUMNS: tuple[str, ...] = (
-    "point", "w_jerk", "w_energy", "status", "iterations", "solve_time_s", "cost", "engagement_time_s",
-    "ocp_slip_energy_J", "ocp_peak_abs_jerk_m_s3", "ocp_rms_jerk_m_s3", "replay_slip_energy_J",
-    "replay_peak_abs_jerk_m_s3", "replay_rms_jerk_m_s3", "replay_accel_step_at_lockup_m_s2",
-    "replay_min_engine_speed_rpm", "slip_energy_rel_error", "lockup_time_error_s",
-)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,36 +32,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _bar(args: Any):
-    def show(i: int, n: int) -> None:
-        if getattr(args, "quiet", False):
-            return
-        w = 30
-        k = round(w * i / n)
-        print(f"\r[dmu-control] pareto [{'#' * k}{'.' * (w - k)}] {i}/{n}", end="\n" if i == n else "",
-              file=sys.stderr, flush=True)
-
-    return show
-
-
-def rows_of(front: list, weights: list[float]) -> list[dict[str, Any]]:
-    rows = []
-    for i, (opt, we) in enumerate(zip(front, weights)):
-        st, m, r, v = opt.stats, opt.metrics, opt.replay, opt.validation
-        rows.append({
-            "point": i, "w_jerk": opt.weights.w_jerk, "w_energy": we, "status": st["status"],
-            "iterations": st["iterations"], "solve_time_s": st["solve_time_s"], "cost": st["cost"],
-            "engagement_time_s": m["engagement_time_s"], "ocp_slip_energy_J": m["slip_energy_J"],
-            "ocp_peak_abs_jerk_m_s3": m["peak_abs_jerk_m_s3"], "ocp_rms_jerk_m_s3": m["rms_jerk_m_s3"],
-            "replay_slip_energy_J": r["slip_energy_J"], "replay_peak_abs_jerk_m_s3": r["peak_abs_jerk_m_s3"],
-            "replay_rms_jerk_m_s3": r["rms_jerk_m_s3"],
-            "replay_accel_step_at_lockup_m_s2": r["accel_step_at_lockup_m_s2"],
-            "replay_min_engine_speed_rpm": r["min_engine_speed_rpm"],
-            "slip_energy_rel_error": v["slip_energy_rel_error"], "lockup_time_error_s": v["lockup_time_error_s"],
-        })
-    return rows
-
-
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -86,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     weights = [float(v) for v in np.geomspace(args.w_energy_min, args.w_energy_max, args.points)]
     progress(args, f"Pareto sweep of {sc.name}: {args.points} points, w_energy {weights[0]:g}..{weights[-1]:g} per kJ")
     rejected: list[dict[str, Any]] = []
-    front = pareto_front(sc, args.gear, N=args.N, w_energy=weights, t_max=args.t_max, progress=_bar(args),
+    front = pareto_front(sc, args.gear, N=args.N, w_energy=weights, t_max=args.t_max, progress=text_progress("pareto", not args.quiet),
                          rejected=rejected)
     for r in rejected:
         progress(args, f"point w_energy = {r['w_energy']:g} rejected: {r['reason']}")

@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from ..baselines import best_ramp
-from ..cli.optimize import schedule_document
-from ..cli.pareto import COLUMNS as PARETO_COLUMNS
-from ..cli.pareto import rows_of
 from ..ocp import SUMMARY_KEYS, optimize_schedule, pareto_front
-from ..output import Staging, csv_text
+from ..ocp_results import PARETO_COLUMNS, pareto_rows, schedule_document
+from ..output import Staging, csv_text, text_progress
 from ..scenario import Scenario
 from ..schedule import PressureSchedule, to_csv_text
 from .document import Figure, Para, Section, Table
@@ -35,16 +32,6 @@ _LABELS = {
 
 def _f(v: Any, fmt: str) -> str:
     return "—" if v is None else fmt.format(v)
-
-
-def _bar(log: Callable[[str], None]) -> Callable[[int, int], None]:
-    def show(i: int, n: int) -> None:
-        w = 30
-        k = int(round(w * i / n))
-        print(f"\r[dmu-control]   pareto [{'#' * k}{'.' * (w - k)}] {i}/{n}", end="\n" if i == n else "",
-              file=sys.stderr, flush=True)
-
-    return show
 
 
 def sections(st: Staging, sc: Scenario, gear: int, settings: Any, save: FigSaver, log: Callable[[str], None],
@@ -96,8 +83,8 @@ def sections(st: Staging, sc: Scenario, gear: int, settings: Any, save: FigSaver
     rejected: list[dict[str, Any]] = []
     # same grid as the optimum, every point warm-started from it (no cold solve)
     front = pareto_front(sc, gear, N=opt.stats["N"], w_energy=weights, rejected=rejected,
-                         progress=_bar(log) if show_bar else None, warm=opt)
-    prow = rows_of(front, [o.weights.w_energy for o in front])
+                         progress=text_progress("  pareto", show_bar), warm=opt)
+    prow = pareto_rows(front, [o.weights.w_energy for o in front])
     st.write_text("pareto.csv", csv_text({k: [r[k] for r in prow] for k in PARETO_COLUMNS}))
     st.write_json("pareto.json", {"points": prow, "rejected": rejected, "baseline_ramp": ramp.metrics_summary})
     par = Section("Pareto front: jerk vs slip energy", anchor="pareto")
