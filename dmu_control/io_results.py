@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from .chain import MODE_NAMES
 from .simulate import SimulationResult
 from .units import BAR, RPM
@@ -37,9 +35,3 @@ def timeseries_columns(res: SimulationResult) -> dict[str, object]:
     for j, c in enumerate(res.drive.chain.clutches):
         cols[f"mode_{c.name}"] = [MODE_NAMES[int(m)] for m in res.modes[:, j]] if res.modes.size else []
     return cols
-
-
-def to_numpy_table(res: SimulationResult) -> np.ndarray:
-    """The numeric columns as one array (rows = samples)."""
-    cols = timeseries_columns(res)
-    return np.column_stack([np.asarray(v, float) for k, v in cols.items() if not k.startswith("mode_")])

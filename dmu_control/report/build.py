@@ -20,7 +20,7 @@ import numpy as np
 from ..compare import TABLE_ROWS, compare, comparison_json, comparison_markdown, format_value
 from ..io_results import timeseries_columns
 from ..output import Staging, csv_text, staged_output
-from ..powertrain import build_drive, default_schedule
+from ..powertrain import build_drive
 from ..provenance import provenance
 from ..scenario import Scenario, units_of_fields
 from ..schedule import PressureSchedule
@@ -275,4 +275,4 @@ def build_report(sc: Scenario, out_dir: str, settings: ReportSettings | None = N
         st.write_text("index.html", to_html(title, sections))
 
 
-__all__ = ["ReportSettings", "build_report", "comparison_schedules", "default_schedule"]
+__all__ = ["ReportSettings", "build_report", "comparison_schedules"]
