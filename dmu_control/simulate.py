@@ -10,9 +10,16 @@ as events:
   the other direction;
 * a stuck clutch's transmitted torque reaches +-static capacity -> break-away.
 
-An event is bracketed on the output grid and its time found by Brent's method
-on an integrator of variable length (to ~1e-13 s); the state at the event is
-the integrator's, not an interpolation.  At lock-up the speeds are projected
+An event is bracketed on the output grid and its time found by a safeguarded
+Newton method (the event function's time derivative comes from the model) on
+an integrator of variable length (to ~1e-14 s, typically three integrator
+calls); the state at the event is the integrator's, not an interpolation.
+
+Each integrator call restarts CVODES, which costs about as much as a few
+tenths of a second of steady integration; so an event-free call is followed by
+one twice as long, aimed short of the next event that the event functions'
+parabolic extrapolation predicts (integrating on past an event is wasted, and
+costly, since the mode's physics no longer holds there).  At lock-up the speeds are projected
 onto the constraint with a momentum-conserving (mass-weighted) projection.
 Several clutches and brakes may stick and slip at once; after each event the
 mode set is made consistent (stuck clutches over capacity are released one at
@@ -31,7 +38,6 @@ from typing import Any, Protocol
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import brentq
 
 from .chain import BACKWARD, CASADI, FORWARD, MODE_NAMES, NUMPY, STUCK
 from .errors import ModelError
@@ -143,11 +149,15 @@ class _Mode:
                 g += [ev["cap"][c.name] - ev["lam"][c.name], ev["cap"][c.name] + ev["lam"][c.name]]
             else:
                 g += [m * ev["slip"][c.name], 1.0 + 0.0 * t]
-        self.g = ca.Function("g", [t, x, uh], [ca.densify(ca.vertcat(*g))] if g else [ca.DM.zeros(0, 1)])
+        gv = ca.densify(ca.vertcat(*g)) if g else ca.DM.zeros(0, 1)
+        self.g = ca.Function("g", [t, x, uh], [gv])
+        # the event functions and their time derivatives along the trajectory (for Newton's method)
+        gdot = ca.densify(ca.jtimes(gv, x, xdot) + ca.jacobian(gv, t)) if g else ca.DM.zeros(0, 1)
+        self._g_gdot = _Fast(ca.Function("g_gdot", [t, x, uh], [gv, gdot]), [0, 1, 2], [0, 1])
         self.rhs = ca.Function("rhs", [t, x, uh], [xdot, qdot])
         self.modes = modes
         self.sim = sim
-        self._chunk: Any = None
+        self._chunks: dict[int, Any] = {}
         self._step: Any = None
         self._mapped: dict[int, _Fast] = {}
         self._t, self._x, self._uh, self._xdot, self._qdot = t, x, uh, xdot, qdot
@@ -166,12 +176,18 @@ class _Mode:
         """Event functions (rows) at the samples; a mode ends when one turns negative."""
         return self._map(self.g, "g", len(T))(T[None, :], X, U)[0]
 
-    # Integrators are built lazily: a mode that is only visited at an event
-    # instant never pays for them.
-    def chunk(self) -> Any:
-        if self._chunk is None:
-            self._chunk = self.sim.backend.make_chunk(self)
-        return self._chunk
+    def g_and_rate(self, t: float, x: np.ndarray, uh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Event functions and their time derivatives at one point."""
+        g, gd = self._g_gdot(t, x, uh)
+        return g.ravel(), gd.ravel()
+
+    # Integrators are built lazily (about 1 ms each): a mode that is only
+    # visited at an event instant never pays for them.
+    def chunk(self, n: int) -> Any:
+        """Integrator over the next ``n`` output steps."""
+        if n not in self._chunks:
+            self._chunks[n] = self.sim.backend.make_chunk(self, n)
+        return self._chunks[n]
 
     def step(self) -> Any:
         if self._step is None:
@@ -180,21 +196,22 @@ class _Mode:
 
 
 class _CvodesBackend:
-    """Variable-step CVODES (Adams) integration of each mode."""
+    """Variable-step CVODES (BDF) integration of each mode."""
 
     name = "cvodes"
+    variable_chunks = True
 
     def __init__(self, rtol: float, atol: float) -> None:
         # BDF with Newton measured faster than Adams here: the tables' kinks
         # (engine curve, mu table, governor limits) cost Adams more rejected steps.
         self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000, "quad_err_con": True}
 
-    def make_chunk(self, m: _Mode) -> Any:
+    def make_chunk(self, m: _Mode, n: int) -> Any:
         sim = m.sim
         tau, p0 = ca.SX.sym("tau"), ca.SX.sym("t0")
         sub = lambda e: ca.substitute(e, m._t, p0 + tau)  # noqa: E731
         dae = {"x": m._x, "p": ca.vertcat(p0, m._uh), "t": tau, "ode": sub(m._xdot), "quad": sub(m._qdot)}
-        grid = np.arange(1, sim.K + 1) * sim.h
+        grid = np.arange(1, n + 1) * sim.h
         F = _Fast(ca.integrator("chunk", "cvodes", dae, 0.0, grid, self.opts), [0, 2], [0, 2])
 
         def run(t0: float, x0: np.ndarray, uh: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -220,6 +237,8 @@ class _RK4Backend:
     """Fixed-step classical Runge-Kutta, for reference solutions (``dt`` s)."""
 
     name = "rk4"
+    #: one chunk length: every new length is a new unrolled RK4 map (slow to build), and a restart is free
+    variable_chunks = False
 
     def __init__(self, dt: float) -> None:
         self.dt = dt
@@ -238,7 +257,7 @@ class _RK4Backend:
         args = [t0, x0, q0, uh] if not isinstance(H, ca.SX) or H.is_constant() else [t0, x0, q0, uh, H]
         return ca.Function("rk4", args, [t0 + dt, x1, q1])
 
-    def make_chunk(self, m: _Mode) -> Any:
+    def make_chunk(self, m: _Mode, n: int) -> Any:
         sim = m.sim
         n_sub = max(1, round(sim.h / self.dt))
         one = self._rk4(m, n_sub, sim.h)
@@ -248,11 +267,11 @@ class _RK4Backend:
         inner = one.mapaccum("inner", n_sub, [0, 1, 2], [0, 1, 2])
         ti, xi, qi = inner(t0, x0, q0, uh)
         out_step = ca.Function("out_step", [t0, x0, q0, uh], [ti[-1], xi[:, -1], qi[:, -1]])
-        outer = out_step.mapaccum("outer", sim.K, [0, 1, 2], [0, 1, 2])
+        outer = out_step.mapaccum("outer", n, [0, 1, 2], [0, 1, 2])
 
         def run(t: float, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             T, X, Q = outer(t, x, np.zeros(sim.nq), u)
-            return t + np.arange(1, sim.K + 1) * sim.h, X.full(), Q.full()
+            return t + np.arange(1, n + 1) * sim.h, X.full(), Q.full()
 
         return run
 
@@ -303,7 +322,10 @@ class Simulator:
     dt : float
         RK4 step, s.
     chunk : float
-        Length of one integrator call, s.
+        Length of the first integrator call after the start or an event, s;
+        event-free calls then double in length up to ``max_chunk``.
+    max_chunk : float
+        Longest integrator call, s.
     held_inputs : sequence of str
         Inputs (e.g. ``"p_cmd"``) that are *not* taken from the drive's
         schedule but held between samples and set by a :class:`Controller`
@@ -312,7 +334,7 @@ class Simulator:
     """
 
     def __init__(self, drive: Drive, *, rtol: float | None = None, output_step: float | None = None,
-                 method: str = "cvodes", dt: float = 1e-5, chunk: float = 0.25,
+                 method: str = "cvodes", dt: float = 1e-5, chunk: float = 0.25, max_chunk: float = 2.0,
                  held_inputs: Sequence[str] = ()) -> None:
         sc = drive.scenario
         self.drive = drive
@@ -325,6 +347,8 @@ class Simulator:
         self.nq = len(self.chain.energy_keys)
         self.h = float(output_step or sc.simulation.output_step)
         self.K = max(1, round(chunk / self.h))
+        self.K_max = max(self.K, round(max_chunk / self.h))
+        self.K_min = min(self.K, 16)
         rtol = float(rtol or sc.simulation.rtol)
         if method == "cvodes":
             self.backend: Any = _CvodesBackend(rtol, rtol)
@@ -455,6 +479,7 @@ class Simulator:
         cur = _Segment(tuple(modes))
         cur.add(np.array([t]), x[:, None], q[:, None], self._uh)
         n_events_here, t_last_event = 0, -1.0
+        n_len, aimed = self.K, False  # output steps of the next integrator call; aimed at a predicted event
         while t < t_end - 1e-12:
             if controller is not None and t >= next_sample - 1e-9 * h:
                 self._set_held(controller(t, self.measure(t, x, modes)))
@@ -476,12 +501,18 @@ class Simulator:
                 H = min((k + 1) * h, t_stop) - t
                 xf, dq = m.step()(t, x, H, self._uh)
                 T, X, Q = np.array([t + H]), xf[:, None], (q + dq)[:, None]
+                chunked = False
             else:
-                T, X, dQ = m.chunk()(t, x, self._uh)
+                n_left = max(1, int(math.floor((t_stop - t) / h + 1e-9)))
+                # a short rest is taken in the same call (a restart costs more than the extra length)
+                rest = n_left <= 2 * n_len and not aimed and self.backend.variable_chunks
+                T, X, dQ = m.chunk(n_left if rest else n_len)(t, x, self._uh)
+                chunked = True
                 keep = T <= t_stop + 1e-9 * h  # samples past the stop are discarded, never relabelled
                 T, X, Q = T[keep], X[:, keep], q[:, None] + dQ[:, keep]
             hit = None
             U = np.repeat(self._uh[:, None], len(T), axis=1)
+            G = None
             if self.chain.clutches:
                 G = m.events(T, X, U)
                 neg = G < -_EV_TOL * (1 + np.abs(G))
@@ -491,6 +522,8 @@ class Simulator:
             if hit is None:
                 cur.add(T, X, Q, self._uh)
                 t, x, q = float(T[-1]), X[:, -1].copy(), Q[:, -1].copy()
+                if chunked and self.backend.variable_chunks:
+                    n_len, aimed = self._next_length(n_len, G, T)
                 continue
             # the bracket [ta, tb] and its start state
             if hit == 0:
@@ -502,26 +535,17 @@ class Simulator:
             tb = float(T[hit])
             step = m.step()
             uh = self._uh
-            best: tuple[float, int] | None = None
+            best: tuple[float, int, np.ndarray, np.ndarray] | None = None
             for i in np.nonzero(G[:, hit] < -_EV_TOL * (1 + np.abs(G[:, hit])))[0]:
-                def gi(H: float, i: int = int(i)) -> float:
-                    if H <= 0:
-                        return float(ga[i])
-                    xe, _ = step(ta, xa, H, uh)
-                    return float(m.events(np.array([ta + H]), xe[:, None], uh[:, None])[i, 0])
-                if gi(0.0) < 0:  # already violated at the bracket start (grazing): switch now
-                    He = 0.0
+                if ga[i] < 0:  # already violated at the bracket start (grazing): switch now
+                    He, xe, dq = 0.0, xa.copy(), np.zeros_like(qa)
                 else:
-                    He = brentq(gi, 0.0, tb - ta, xtol=1e-14, rtol=4 * np.finfo(float).eps, maxiter=200)
+                    He, xe, dq = _locate(m, step, ta, xa, uh, int(i), tb - ta, float(ga[i]), float(G[i, hit]))
                 if best is None or He < best[0]:
-                    best = (He, int(i))
+                    best = (He, int(i), xe, dq)
             assert best is not None
-            He, gi_idx = best
-            if He > 0:
-                xe, dq = step(ta, xa, He, uh)
-                qe = qa + dq
-            else:
-                xe, qe = xa.copy(), qa.copy()
+            He, gi_idx, xe, dq = best
+            qe = qa + dq
             te = ta + He
             j, second = divmod(gi_idx, 2)
             clutch = self.chain.clutches[j]
@@ -544,10 +568,35 @@ class Simulator:
                 raise ModelError(f"clutch {clutch.name!r} chatters at t = {te:.6g} s (mode changes without progress)")
             modes = new
             t, x, q = te, xe_post, qe
+            n_len, aimed = self.K, False
             cur = _Segment(tuple(modes))
             cur.add(np.array([t]), x[:, None], q[:, None], self._uh)
         segs.append(cur)
         return self._assemble(segs, events)
+
+    def _next_length(self, n: int, G: np.ndarray | None, T: np.ndarray) -> tuple[int, bool]:
+        """Output steps of the next integrator call after one without an event.
+
+        Each call restarts CVODES (order 1, a tiny first step), which costs
+        about as much as 0.3 s of steady integration: an event-free call is
+        followed by one twice as long (up to ``max_chunk``), but not much past
+        the time at which an event function, extrapolated by a parabola through
+        three recent samples, would reach zero (samples past an event are
+        discarded, and integrating on past one costs more: the mode's physics
+        no longer holds there).
+        """
+        n = min(2 * n, self.K_max)
+        if G is not None and G.shape[0] and G.shape[1] >= 3:
+            tau = _time_to_zero(T, G)
+            # far ahead the extrapolation is rough (a slip falling ever faster reaches zero sooner than
+            # predicted): aim short of it and predict again; close by, just past it
+            if tau is not None:
+                reach = 0.7 * tau if tau > 0.25 else 1.1 * tau
+                m = max(self.K_min, int(math.ceil(reach / self.h)) + 2)
+                if m < n:
+                    return -(-m // 32) * 32, True  # multiples of 32 steps: few distinct integrators
+        # powers of two: few distinct integrators per mode
+        return min(self.K_max, 1 << max(0, (n - 1).bit_length())), False
 
     def _set_held(self, values: dict[str, float]) -> None:
         for n, v in values.items():
@@ -581,6 +630,70 @@ class Simulator:
             Uall = np.concatenate(Us, axis=1)
             stats["held_inputs"] = {n: Uall[i] for i, n in enumerate(self.held)}
         return SimulationResult(T, y, X, energy, modes, events, self.drive, stats)
+
+
+def _time_to_zero(T: np.ndarray, G: np.ndarray) -> float | None:
+    """Shortest time after ``T[-1]`` at which a falling event function reaches zero (parabolic extrapolation)."""
+    j = max(1, (G.shape[1] - 1) // 4)
+    t0, t1, t2 = T[-1 - 2 * j], T[-1 - j], T[-1]
+    best = None
+    for g0, g1, g2 in zip(G[:, -1 - 2 * j], G[:, -1 - j], G[:, -1]):
+        if not g2 > 0 or not g2 < g1:
+            continue
+        # g(s) = g2 + b s + c s^2 with s = t - t2 through the three samples
+        s0, s1 = t0 - t2, t1 - t2
+        d0, d1 = (g0 - g2) / s0, (g1 - g2) / s1
+        c = (d0 - d1) / (s0 - s1)
+        b = d1 - c * s1
+        roots = [(-b - math.sqrt(b * b - 4 * c * g2)) / (2 * c), (-b + math.sqrt(b * b - 4 * c * g2)) / (2 * c)] \
+            if c != 0 and b * b - 4 * c * g2 >= 0 else ([-g2 / b] if b < 0 else [])
+        pos = [r for r in roots if r > 0]
+        if not pos and b < 0:
+            pos = [-g2 / b]  # decelerating: the tangent's zero is a lower bound
+        if pos and (best is None or min(pos) < best):
+            best = min(pos)
+    return best
+
+
+def _locate(m: _Mode, step: Any, ta: float, xa: np.ndarray, uh: np.ndarray, i: int, Hb: float,
+            ga: float, gb: float) -> float:
+    """Offset ``H`` in ``(0, Hb]`` at which event function ``i`` reaches zero.
+
+    ``ga >= 0`` at ``ta`` and ``gb < 0`` at ``ta + Hb``.  Newton's method on
+    the integrated trajectory (``g`` and ``dg/dt`` from the model, the state
+    from the integrator), started from the secant and kept inside the
+    bracket; a step that leaves it, or a slow one, falls back to bisection.
+    Typically three integrator calls reach ~1e-14 s.
+
+    Returns
+    -------
+    H, x, dq
+        The offset, the integrator's state there and the quadratures gained.
+    """
+    lo, hi, glo, ghi = 0.0, Hb, ga, gb
+    xtol = 1e-14 * max(1.0, ta)
+    H = lo + (hi - lo) * glo / (glo - ghi)
+    for _ in range(100):
+        if not lo < H < hi:
+            H = 0.5 * (lo + hi)
+        xe, dq = step(ta, xa, H, uh)
+        g, gd = m.g_and_rate(ta + H, xe, uh)
+        gi, gdi = float(g[i]), float(gd[i])
+        if gi >= 0:
+            lo, glo = H, gi
+        else:
+            hi, ghi = H, gi
+        dH = -gi / gdi if gdi != 0.0 and math.isfinite(gdi) else math.inf
+        # converged: the next Newton step (or the bracket) is below the time resolution; the
+        # evaluated point is the event (its state is the integrator's, |g| ~ |g'| * xtol)
+        if gi == 0.0 or hi - lo <= xtol or abs(dH) <= xtol:
+            return H, xe, dq
+        width = hi - lo
+        H_new = H + dH
+        if not lo < H_new < hi or abs(dH) > 0.5 * width:
+            H_new = lo + width * glo / (glo - ghi) if abs(dH) > 0.5 * width and lo < H_new < hi else 0.5 * (lo + hi)
+        H = H_new
+    raise ModelError(f"event location did not converge at t = {ta:.6g} s")  # pragma: no cover
 
 
 class _Segment:
