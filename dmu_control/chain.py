@@ -108,11 +108,11 @@ class Table1D:
         """A table with a single value."""
         return cls((0.0,), (float(value),))
 
-    def __call__(self, bk: Backend, q: Any) -> Any:
+    def __call__(self, bk: Backend, q: Any, extrapolate_below: bool = False) -> Any:
         x, y = self.x, self.y
         if len(x) == 1:
             return y[0] + 0.0 * q
-        qc = bk.fmin(bk.fmax(q, x[0]), x[-1])
+        qc = bk.fmin(q, x[-1]) if extrapolate_below else bk.fmin(bk.fmax(q, x[0]), x[-1])
         slopes = [(y[i + 1] - y[i]) / (x[i + 1] - x[i]) for i in range(len(x) - 1)]
         out = y[0] + slopes[0] * (qc - x[0])
         for i in range(1, len(slopes)):
@@ -120,6 +120,19 @@ class Table1D:
             if ds != 0.0:
                 out = out + ds * bk.fmax(qc - x[i], 0.0)
         return out
+
+    def piece(self, q: Any, i: int) -> Any:
+        """The ``i``-th linear piece (between breakpoints ``i`` and ``i + 1``), continued on both sides.
+
+        An optimiser that keeps ``q`` inside one piece (e.g. the OCP's
+        sub-phases between the mu-table breakpoints) evaluates it smoothly up
+        to and across the piece's ends, where the table itself has kinks.
+        """
+        x, y = self.x, self.y
+        if len(x) == 1:
+            return y[0] + 0.0 * q
+        i = min(max(int(i), 0), len(x) - 2)
+        return y[i] + (y[i + 1] - y[i]) / (x[i + 1] - x[i]) * (q - x[i])
 
     def numeric(self, q: float | np.ndarray) -> float | np.ndarray:
         """Evaluate with numpy (same as ``np.interp`` inside the range)."""
@@ -221,8 +234,14 @@ class FrictionClutch:
     peak: float = 1.0
     role: str = "clutch"
 
-    def kinetic_capacity(self, bk: Backend, env: Env, w_rel_abs: Any) -> Any:
-        return self.mu(bk, w_rel_abs) * self.cgeo * self.normal_force(bk, env)
+    def kinetic_capacity(self, bk: Backend, env: Env, w_rel_abs: Any, piece: int | None = None) -> Any:
+        if piece is not None:
+            return self.mu.piece(w_rel_abs, piece) * self.cgeo * self.normal_force(bk, env)
+        # The first segment of the mu table is continued below zero slip: a
+        # sliding mode's right-hand side then stays smooth through slip = 0,
+        # where the mode ends (an integrator's or a Newton iterate's overshoot
+        # past lock-up would otherwise meet a kink of the clamped table).
+        return self.mu(bk, w_rel_abs, extrapolate_below=True) * self.cgeo * self.normal_force(bk, env)
 
     def static_capacity(self, bk: Backend, env: Env) -> Any:
         return self.peak * self.mu.y[0] * self.cgeo * self.normal_force(bk, env)
@@ -491,6 +510,7 @@ class Chain:
         modes: Sequence[int] | None = None,
         *,
         concat: Callable[[list], Any] | None = None,
+        mu_piece: Mapping[str, int] | None = None,
     ) -> dict[str, Any]:
         """Evaluate the equations of motion in a given clutch mode.
 
@@ -512,6 +532,11 @@ class Chain:
             How to stack the derivative list, called with the list (e.g.
             ``lambda v: ca.vertcat(*v)`` for CasADi, ``np.array`` for numpy);
             default returns a list.
+        mu_piece : mapping, optional
+            Sliding clutches whose kinetic friction is evaluated on one linear
+            piece of their mu table (index of the piece), continued beyond its
+            breakpoints (:meth:`Table1D.piece`); used by optimisers that keep
+            the slip inside the piece.
 
         Returns
         -------
@@ -569,7 +594,7 @@ class Chain:
                 continue
             # In a sliding mode the sign is the mode's, not sign(dw): the
             # right-hand side stays smooth up to the event that ends the mode.
-            tq = m * c.kinetic_capacity(bk, env, m * dw)
+            tq = m * c.kinetic_capacity(bk, env, m * dw, None if mu_piece is None else mu_piece.get(c.name))
             torque[c.name] = tq
             apply(c.a, -tq)
             apply(c.b, tq)

@@ -174,6 +174,23 @@ def test_table1d_matches_interp_on_both_backends():
         Table1D((0.0, 0.0), (1.0, 2.0))
 
 
+def test_table1d_piece_continues_one_segment_and_sliding_mu_is_smooth_through_zero_slip():
+    tab = Table1D((0.0, 5.0, 20.0, 100.0), (0.1, 0.105, 0.112, 0.12))
+    for i, (lo, hi) in enumerate(zip(tab.x, tab.x[1:])):
+        q = np.linspace(lo, hi, 7)
+        np.testing.assert_allclose(tab.piece(q, i), np.interp(q, tab.x, tab.y), rtol=1e-14)
+        slope = (tab.y[i + 1] - tab.y[i]) / (hi - lo)
+        # continued linearly beyond both ends (no kink where a node sits on a breakpoint)
+        assert tab.piece(hi + 3.0, i) == pytest.approx(tab.y[i + 1] + 3.0 * slope, rel=1e-14)
+        assert tab.piece(lo - 3.0, i) == pytest.approx(tab.y[i] - 3.0 * slope, rel=1e-14)
+    # the sliding friction continues the first piece below zero slip; the clamped table would be flat there
+    s = ca.SX.sym("q")
+    d_ext = ca.Function("d", [s], [ca.jacobian(tab(CASADI, s, extrapolate_below=True), s)])
+    d_clamped = ca.Function("d", [s], [ca.jacobian(tab(CASADI, s), s)])
+    assert float(d_ext(-1e-9)) == pytest.approx(0.001, rel=1e-12) == float(d_ext(1e-9))
+    assert float(d_clamped(-1e-9)) == 0.0
+
+
 def test_builder_rejects_singular_and_inconsistent_chains():
     b = ChainBuilder()
     b.inertia("a", J=0.0)
@@ -245,7 +262,8 @@ def test_slipping_clutch_at_constant_capacity_gives_linear_speeds():
     res = Simulator(ChainDrive(_two_inertia_clutch(J1, J2, w0, 0.0, C), t_end=1.5, output_step=1e-2)).run()
     t_lock = w0 / (C / J1 + C / J2)  # 0.78125 s
     assert [(e.element, e.mode) for e in res.events] == [("clutch", "stuck")]
-    assert res.events[0].t == pytest.approx(t_lock, abs=1e-9)
+    # located to the time resolution (Newton on the integrated trajectory), not to the output step
+    assert res.events[0].t == pytest.approx(t_lock, abs=1e-12)
     slip = res.t <= res.events[0].t
     ts = res.t[slip]
     np.testing.assert_allclose(res.x[2, slip], w0 - C / J1 * ts, rtol=1e-9, atol=1e-9 * w0)
