@@ -44,15 +44,14 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         P = O.PressureOCP(sc, N=N)
         build = time.perf_counter() - t0
-        cold = P.solve(w)  # the default cold start (ramp guess; N > 100: refined from a solved N = 50)
+        cold = P.solve(w)  # the default cold start from the simulated-ramp guess
         guess = cold["guess_time_s"]
         P2 = O.PressureOCP(heavier, N=N)
         warm = P2.solve(w, cold["w"], cold["lam_x"], cold["lam_g"])
         rows.append({"N": N, "build_s": build, "cold_solve_s": cold["solve_time_s"], "iterations": cold["iterations"],
                      "warm_solve_s": warm["solve_time_s"], "cost": cold["f"]})
         extra.append({"guess_s": guess, "status": cold["status"], "warm_iterations": warm["iterations"],
-                      "warm_status": warm["status"], "warm_cost": warm["f"], "n_variables": P.n_w,
-                      "coarse_iterations": cold.get("coarse_iterations")})
+                      "warm_status": warm["status"], "warm_cost": warm["f"], "n_variables": P.n_w})
         if not a.json:
             r, e = rows[-1], extra[-1]
             print(f"N={N:4d}  vars={e['n_variables']:6d}  build {r['build_s']:7.3f} s  guess {e['guess_s']:.3f} s (in cold)  "

@@ -301,8 +301,13 @@ _OUT = ("slip", "slip_dot", "w_engine", "v", "F_traction", "adhesion", "lam", "c
         "p", "p_cmd")
 
 
-def _model(drive: Drive, L: _Layout, modes: Sequence[int]) -> tuple[ca.Function, ca.Function]:
-    """``f(s, u) -> s_dot`` and ``out(s, u) -> _OUT`` in the given clutch modes (SX)."""
+def _model(drive: Drive, L: _Layout, modes: Sequence[int],
+           mu_piece: int | None = None) -> tuple[ca.Function, ca.Function]:
+    """``f(s, u) -> s_dot`` and ``out(s, u) -> _OUT`` in the given clutch modes (SX).
+
+    ``mu_piece``: the launch clutch slides on this linear piece of its mu
+    table (the sub-phase's), continued beyond the breakpoints.
+    """
     ch = drive.chain
     s = ca.SX.sym("s", L.nz)
     u = ca.SX.sym("u")
@@ -312,7 +317,8 @@ def _model(drive: Drive, L: _Layout, modes: Sequence[int]) -> tuple[ca.Function,
     om = [s[L.i_om + c] for c in range(L.nc)]
     aux = [s[L.i_aux + i] for i in range(L.na)]
     x = [*phi_c, *om, *aux]
-    ev = ch.evaluate(CASADI, 0.0, x, {"p_cmd": s[L.i_pc]}, modes)
+    ev = ch.evaluate(CASADI, 0.0, x, {"p_cmd": s[L.i_pc]}, modes,
+                     mu_piece=None if mu_piece is None else {"clutch": mu_piece})
     outs = drive.outputs(CASADI, ev)
     xd = ev["xdot"]
     nd = 2 * L.nc + L.na
@@ -490,14 +496,18 @@ class PressureOCP:
         m1 = [FORWARD] * len(names)
         m2 = list(m1)
         m2[names.index("clutch")] = STUCK
-        d = self.d = int(o.collocation_degree) if hasattr(o, "collocation_degree") else 3
-        f1, self.out1 = _model(self.drive, L, m1)
-        f2, self.out2 = _model(self.drive, L, m2)
-        G1, G2 = _collocation(f1, L.nz, d), _collocation(f2, L.nz, d)
-
-        N, N2, nz = self.N, self.N2, L.nz
+        d = self.d = int(o.collocation_degree)
         self._sub_phases()
         nph = len(self.n_ph)
+        # one model per sub-phase: its mu-table piece, so that the jerk is smooth up to the sub-phase's
+        # ends, where a node sits exactly on a breakpoint (the clamped table's kink made Newton hop there)
+        models1 = [_model(self.drive, L, m1, piece) for piece in self.mu_pieces]
+        self.out1 = models1[0][1]
+        f2, self.out2 = _model(self.drive, L, m2)
+        G1s = [_collocation(f, L.nz, d) for f, _ in models1]
+        G2 = _collocation(f2, L.nz, d)
+
+        N, N2, nz = self.N, self.N2, L.nz
         blocks = [("T", nph, 1), ("Z1", nz, N + 1), ("C1", nz * d, N), ("U", 1, N), ("Z2", nz, N2),
                   ("C2", nz * d, N2)]
         self._blocks: dict[str, tuple[int, int, int]] = {}
@@ -533,14 +543,23 @@ class PressureOCP:
         h2 = self.T2 / N2
         Z2f = ca.horzcat(Z1[:, N], Z2)
         u2 = ca.DM.ones(1, N2) * self.rate  # after lock-up the command rises at the rate limit
-        r1, e1 = G1.map(N)(Z1[:, :N], C1, U, h1row)
+        r1s, e1s, Y1s = [], [], []
+        k0 = 0
+        for G1, (_f, out1), n_i in zip(G1s, models1, self.n_ph):
+            sl = slice(k0, k0 + n_i)
+            rk, ek = G1.map(n_i)(Z1[:, sl], C1[:, sl], U[:, sl], h1row[:, sl])
+            r1s.append(rk)
+            e1s.append(ek)
+            Y1s.append(out1.map(n_i)(Z1[:, k0 + 1:k0 + n_i + 1], U[:, sl]))
+            k0 += n_i
+        r1, e1 = ca.horzcat(*r1s), ca.horzcat(*e1s)
         r2, e2 = G2.map(N2)(Z2f[:, :N2], C2, u2, h2)
         inv_c = 1.0 / sc_c
         gap1 = ca.vertcat(r1 * ca.repmat(inv_c, 1, N), (e1 - Z1[:, 1:]) * ca.repmat(1.0 / sc_z, 1, N))
         gap2 = ca.vertcat(r2 * ca.repmat(inv_c, 1, N2), (e2 - Z2f[:, 1:]) * ca.repmat(1.0 / sc_z, 1, N2))
-        Y1 = self.out1.map(N)(Z1[:, 1:], U)
+        Y1 = ca.horzcat(*Y1s)
         Y2 = self.out2.map(N2)(Z2, u2)
-        yT = self.out1(Z1[:, N], U[N - 1])
+        yT = models1[-1][1](Z1[:, N], U[N - 1])
         r = {k: i for i, k in enumerate(_OUT)}
         g, lbg, ubg, tags = [], [], [], []
 
@@ -635,6 +654,12 @@ class PressureOCP:
         bounds = [slip0, *sorted(inner, reverse=True), 0.0]
         self.slip_bounds = bounds
         n_sp = len(bounds) - 1
+        # the mu-table piece of each sub-phase (None: its slip range spans a breakpoint, e.g. above the table)
+        self.mu_pieces: list[int | None] = []
+        for i in range(n_sp):
+            lo_, hi_ = bounds[i + 1], bounds[i]
+            k = max((j for j in range(len(xs) - 1) if xs[j] <= lo_ + 1e-12), default=None)
+            self.mu_pieces.append(k if k is not None and hi_ <= xs[k + 1] * (1 + 1e-9) else None)
         rng = np.array([bounds[i] - bounds[i + 1] for i in range(n_sp)])
         # intervals by slip range, but at least N/8 per sub-phase (the last one shapes the lock-up)
         nmin = max(3, self.N // 8)
@@ -683,15 +708,22 @@ class PressureOCP:
         if self.solver_name == "ipopt":
             io = {"print_level": 0, "sb": "yes", "tol": 1e-8, "acceptable_tol": 1e-5, "acceptable_iter": 10,
                   "max_iter": 200,
-                  "linear_solver": "mumps", "mu_strategy": "adaptive"}
+                  "linear_solver": "mumps", "mu_strategy": "adaptive",
+                  # MUMPS's own (permuting) scaling of the KKT matrix: off.  Measured on railcar_laden,
+                  # N = 50..400: it took ~2/3 of each factorisation and made IPOPT's path worse
+                  # (N = 50 cold from the ramp: 10 instead of 127 iterations with it off).
+                  "mumps_permuting_scaling": 0, "mumps_scaling": 0,
+                  # QAMD ordering: its analysis phase (repeated at every solve) took 38 ms at N = 200 with the
+                  # default ordering; a warm re-solve 61 instead of 124 ms
+                  "mumps_pivot_order": 6}
             if warm == "robust":
                 io.update({"mu_strategy": "monotone", "mu_init": 0.1, "max_iter": 300})
             elif warm:
-                # mu_init 1e-5 / push 1e-8: an unchanged problem re-solves in 2-4 iterations, a 5 % mass
-                # change in 9-24 (measured, N = 50..200); 1e-6 / 1e-9 failed in restoration at N = 400
+                # mu_init 1e-5 / push 1e-8, adaptive barrier: a 5 % mass change re-solves in 4-6 iterations
+                # (measured, N = 50..800; the monotone barrier took 6-11)
                 io.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-8,
                            "warm_start_mult_bound_push": 1e-8, "warm_start_slack_bound_push": 1e-8,
-                           "mu_init": 1e-5, "mu_strategy": "monotone",
+                           "mu_init": 1e-5, "mu_strategy": "adaptive",
                            # a warm start that goes wrong is cut short; the caller retries cold
                            "max_wall_time": 10.0 + 0.05 * self.N})
             opts = {"expand": True, "print_time": False, "ipopt": io}
@@ -775,54 +807,16 @@ class PressureOCP:
         w = self.pack({"T": Tph[:, None], "Z1": Z1, "C1": C1, "U": U[None, :], "Z2": Z2, "C2": C2})
         return np.clip(w, self.lbx, self.ubx)
 
-    def refine(self, coarse: PressureOCP, w: np.ndarray) -> np.ndarray:
-        """Guess for this (finer) problem from a solution ``w`` of a coarser one (same scenario)."""
-        L, d = self.L, self.d
-        dc = coarse.unpack(w)
-        Tph = dc["T_phases"]
-        tau = np.array(RADAU_TAU[d][1:])
-        # the coarse solution as a dense series: nodes and collocation points (scaled)
-        tc = dc["t1"]
-        hc = np.diff(tc)
-        C = coarse._get(w, "C1")
-        ts = [tc]
-        zs = [coarse._get(w, "Z1")]
-        for j in range(coarse.d):
-            ts.append(tc[:-1] + np.array(RADAU_TAU[coarse.d][1 + j]) * hc)
-            zs.append(C[j * L.nz:(j + 1) * L.nz])
-        t_all = np.concatenate(ts)
-        order = np.argsort(t_all, kind="stable")
-        t_all = t_all[order]
-        Z_all = np.concatenate(zs, axis=1)[:, order]
-
-        def at(tq: np.ndarray) -> np.ndarray:
-            return np.array([np.interp(tq, t_all, Z_all[i]) for i in range(L.nz)])
-
-        t1 = self.node_times(Tph)
-        h1 = np.diff(t1)
-        Z1 = at(t1)
-        Z1[:, 0] = self._z_initial() / L.scale
-        C1 = np.vstack([at(t1[:-1] + tj * h1) for tj in tau])
-        U = np.clip(np.diff(Z1[L.i_pc] * L.scale[L.i_pc]) / h1 / self.rate, -1.0, 1.0)
-        parts = {"T": Tph[:, None], "Z1": Z1, "C1": C1, "U": U[None, :]}
-        if coarse.N2 == self.N2 and coarse.d == d:
-            parts["Z2"], parts["C2"] = coarse._get(w, "Z2"), coarse._get(w, "C2")
-        else:  # pragma: no cover - both use the settle window's default grid
-            raise ModelError("refine() needs the same settle grid")
-        return np.clip(self.pack(parts), self.lbx, self.ubx)
-
     def default_guess(self, weights: Weights) -> tuple[np.ndarray, dict[str, Any]]:
-        """The cold-start guess: the simulated ramp; for N > 100 refined from a solved N = 50 problem
-        (mesh continuation: the fine problem then starts next to its optimum)."""
-        info: dict[str, Any] = {}
-        if self.N <= 100 or self.objective != "weighted":
-            return self.initial_guess(), info
-        coarse = PressureOCP(self.sc, self.gear, N=50, t_max=self.t_max, energy_limit=self.e_max)
-        sc_ = coarse.solve(weights)
-        info = {"coarse_N": 50, "coarse_iterations": sc_["iterations"], "coarse_status": sc_["status"]}
-        if not sc_["usable"]:
-            return self.initial_guess(), info
-        return self.refine(coarse, sc_["w"]), info
+        """The cold-start guess: the simulated ramp (:meth:`initial_guess`), at every N.
+
+        With the mu table evaluated piece by piece per sub-phase and MUMPS's
+        scaling off, IPOPT converges from it in 7-20 iterations for N = 50..800
+        (measured on railcar_laden), so the former mesh continuation from a
+        solved N = 50 problem is no longer needed.
+        """
+        del weights
+        return self.initial_guess(), {}
 
     def initial_guess(self) -> np.ndarray:
         """A guess from a simulated linear ramp that locks up well within ``T_max``."""
@@ -843,9 +837,9 @@ class PressureOCP:
             ``w``, ``lam_x``, ``lam_g``, ``f``, ``status``, ``success``,
             ``iterations``, ``solve_time_s``, ``warm``.
         """
-        # Dual warm starts stall MUMPS's first factorisation above N = 200 (measured: no iteration within
-        # 40 s at N = 400, even for an unchanged problem); there the previous optimum is a primal start only.
-        warm = lam_g0 is not None and self.solver_name == "ipopt" and self.N <= 200
+        # (Dual warm starts used to stall MUMPS's first factorisation above N = 200; with MUMPS's scaling
+        # off and the QAMD ordering they re-solve N = 400 and 800 in 4-6 iterations, measured.)
+        warm = lam_g0 is not None and self.solver_name == "ipopt"
         S = self._solver("robust" if robust and not warm and self.solver_name == "ipopt" else warm)
         t_guess = time.perf_counter()
         info: dict[str, Any] = {}

@@ -157,6 +157,8 @@ class Optimization:
     settle_intervals: int = _f("int", "intervals of the post-lock-up window (0 = one per 20 ms)", default=0,
                                check="ge0")
     solver: str = _f("str", "NLP solver", default="ipopt", choices=("ipopt", "fatrop"))
+    collocation_degree: int = _f("int", "Radau IIA collocation points per interval (1..5)", default=2,
+                                 check="gt0")
 
 
 SECTIONS: dict[str, tuple[type, bool]] = {
@@ -414,6 +416,8 @@ def _cross_checks(sc: Scenario) -> None:
         raise ScenarioError(src, "simulation.output_step", "must not exceed simulation.t_end")
     if not 1e-14 <= sc.simulation.rtol <= 1e-3:
         raise ScenarioError(src, "simulation.rtol", "must lie in 1e-14 .. 1e-3")
+    if sc.optimization is not None and not 1 <= sc.optimization.collocation_degree <= 5:
+        raise ScenarioError(src, "optimization.collocation_degree", "must lie in 1 .. 5")
 
 
 def load(path: str | Path) -> Scenario:

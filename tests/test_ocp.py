@@ -95,7 +95,6 @@ def test_refining_N_changes_the_cost_little(laden):
     assert abs(c[100] - c[50]) <= 0.01 * c[100]
 
 
-@pytest.mark.slow
 def test_refining_N_100_to_400_changes_the_cost_below_one_percent(laden):
     c = {n: O.optimize_schedule(laden, N=n).stats["cost"] for n in (100, 400)}
     assert abs(c[400] - c[100]) <= 0.01 * c[100]
@@ -111,13 +110,27 @@ def test_warm_start_after_a_mass_change(laden):
     warm = P2.solve(O.Weights(), cold["w"], cold["lam_x"], cold["lam_g"])
     cold2 = P2.solve(O.Weights())
     assert warm["usable"] and cold2["usable"]
-    assert warm["warm"] and warm["iterations"] < cold2["iterations"]
+    assert warm["warm"] and warm["iterations"] < cold2["iterations"] and warm["iterations"] <= 6
     # the problem has several local optima (engine lugging near the full-load curve or not); the warm start
     # stays in the basin of the previous optimum, which need not be the cold start's
     assert warm["f"] == pytest.approx(cold2["f"], rel=0.15)
     # same basin, more mass to bring to engine speed: more slip energy (physics, not only numerics)
     e = [P.unpack(cold["w"])["Z1"][P.L.i_E, -1], P2.unpack(warm["w"])["Z1"][P2.L.i_E, -1]]
     assert e[1] > e[0]
+
+
+@pytest.mark.parametrize("noise", [1e-12, 1e-6, 1e-2])
+def test_optimum_does_not_depend_on_small_changes_of_the_seed(laden, noise):
+    # Before the mu table was evaluated piece by piece per sub-phase, last-bit changes of the seeding ramp
+    # sent IPOPT to another local optimum or into restoration failure.
+    P = O.PressureOCP(laden, N=50)
+    g = P.initial_guess()
+    ref = P.solve(O.Weights(), g)
+    rng = np.random.default_rng(7)
+    r = P.solve(O.Weights(), np.clip(g * (1 + noise * rng.standard_normal(g.size)), P.lbx, P.ubx))
+    assert ref["success"] and r["success"]
+    assert r["f"] == pytest.approx(ref["f"], rel=1e-7)
+    assert r["iterations"] <= 20
 
 
 def test_breakaway_pressure_balances_the_rolling_resistance(laden):
@@ -181,7 +194,6 @@ def test_pareto_front_trades_jerk_for_slip_energy(laden):
     assert E[-1] < E[0]
 
 
-@pytest.mark.slow
 def test_cli_pareto_ten_points(tmp_path):
     out = tmp_path / "par"
     assert main(["pareto", "railcar_laden", "--points", "10", "--out", str(out), "--quiet"]) == 0

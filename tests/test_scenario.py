@@ -196,6 +196,7 @@ def test_bad_values_name_key_and_reason(section, key, value, reason):
     (lambda d: d["gearbox"].__setitem__("ratios", []), "gearbox.ratios"),
     (lambda d: d["gearbox"].__setitem__("ratios", [3.43, -2.0]), "gearbox.ratios[1]"),
     (lambda d: d["simulation"].__setitem__("output_step", "10 s"), "simulation.output_step"),
+    (lambda d: d["optimization"].__setitem__("collocation_degree", 7), "optimization.collocation_degree"),
 ])
 def test_cross_checks_name_the_key(edit, key):
     assert _err(_mutated(edit)).key == key
