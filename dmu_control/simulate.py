@@ -592,7 +592,7 @@ class Simulator:
             # predicted): aim short of it and predict again; close by, just past it
             if tau is not None:
                 reach = 0.7 * tau if tau > 0.25 else 1.1 * tau
-                m = max(self.K_min, int(math.ceil(reach / self.h)) + 2)
+                m = max(self.K_min, math.ceil(reach / self.h) + 2)
                 if m < n:
                     return -(-m // 32) * 32, True  # multiples of 32 steps: few distinct integrators
         # powers of two: few distinct integrators per mode
