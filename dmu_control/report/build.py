@@ -40,9 +40,9 @@ class ReportSettings:
 
     quick: bool = False
     ocp_N: int | None = None  # None: the scenario's optimization.intervals
-    # the report's front: 5 points (w_energy 1e-3..0.1 per kJ, the middle one the default weight) warm-started
-    # from the optimum, ~25 s; `dmu-control pareto` computes >= 10
-    pareto_points: int = 5
+    # the report's front: 10 points (w_energy 1e-3..0.1 per kJ, the default weight among them) warm-started
+    # from the optimum, each replay-validated (~10 s since the OCP solves in 10-20 iterations)
+    pareto_points: int = 10
     robustness_samples: int = 24
     workers: int = 2
     decimate: int = 5  # keep every n-th sample in the report's CSVs (events always kept)
