@@ -204,7 +204,11 @@ class _CvodesBackend:
     def __init__(self, rtol: float, atol: float) -> None:
         # BDF with Newton measured faster than Adams here: the tables' kinks
         # (engine curve, mu table, governor limits) cost Adams more rejected steps.
-        self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000, "quad_err_con": True}
+        # The energy quadratures are not in the error test: they start at 0 J
+        # and some stay small, so the absolute tolerance forced tiny steps
+        # (37 % more steps on railcar_laden).  Measured without: energy balance
+        # <= 5e-9 relative on every shipped scenario and variant (limit 1e-6).
+        self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000, "quad_err_con": False}
 
     def make_chunk(self, m: _Mode, n: int) -> Any:
         sim = m.sim
@@ -351,7 +355,9 @@ class Simulator:
         self.K_min = min(self.K, 16)
         rtol = float(rtol or sc.simulation.rtol)
         if method == "cvodes":
-            self.backend: Any = _CvodesBackend(rtol, rtol)
+            # atol = rtol / 100: states that start at zero (vehicle speed, angles) are resolved
+            # relatively from the first steps, as the analytic tests demand
+            self.backend: Any = _CvodesBackend(rtol, 0.01 * rtol)
         elif method == "rk4":
             self.backend = _RK4Backend(dt)
         else:
