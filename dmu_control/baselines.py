@@ -43,9 +43,14 @@ def ramp(p0: float, offset: float, rate: float, p_hold: float) -> PressureSchedu
     return PressureSchedule((0.0, (p_hold - ps) / rate), (ps, p_hold))
 
 
-def _simulate(drive: Drive, sched: PressureSchedule, t_end: float) -> SimulationResult:
+def _simulate(drive: Drive, sched: PressureSchedule, t_end: float, **sim_kw: Any) -> SimulationResult:
     d = build_drive(drive.scenario, "lamellar", drive.gear, schedule=sched)
-    return Simulator(d).run(t_end)
+    return Simulator(d, **sim_kw).run(t_end)
+
+
+#: The OCP's seeding ramp needs no 1e-10 accuracy: the optimum does not depend on the guess (to 1e-9 for
+#: 5 % perturbations, measured), and a 2 ms sample grid resolves intervals down to N = 800.
+GUESS_SIMULATION = {"rtol": 1e-7, "output_step": 2e-3}
 
 
 def _clutch_gain(drive: Drive, p0: float) -> float:
@@ -83,7 +88,7 @@ def guess_ramp(drive: Drive, p0: float, p_hold: float, t_max: float,
     last = None
     for _ in range(8):
         s = ramp(p0, 0.0, r, p_hold)
-        res = _simulate(drive, s, t_max + t_settle)
+        res = _simulate(drive, s, t_max + t_settle, **GUESS_SIMULATION)
         lk = res.lockup_time()
         last = (s, res, lk if lk is not None else t_max)
         stall = float(np.min(res.y["n1"])) < w_min
