@@ -196,19 +196,22 @@ class _Mode:
 
 
 class _CvodesBackend:
-    """Variable-step CVODES (BDF) integration of each mode."""
+    """Variable-step CVODES (Adams-Moulton, Newton iterations) integration of each mode."""
 
     name = "cvodes"
     variable_chunks = True
 
     def __init__(self, rtol: float, atol: float) -> None:
-        # BDF with Newton measured faster than Adams here: the tables' kinks
-        # (engine curve, mu table, governor limits) cost Adams more rejected steps.
         # The energy quadratures are not in the error test: they start at 0 J
         # and some stay small, so the absolute tolerance forced tiny steps
         # (37 % more steps on railcar_laden).  Measured without: energy balance
         # <= 5e-9 relative on every shipped scenario and variant (limit 1e-6).
-        self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000, "quad_err_con": False}
+        # Adams-Moulton with Newton iterations, measured against BDF once the
+        # quadratures were out of the error test (railcar_laden, rtol 1e-10):
+        # 13.1 vs 15.0 ms, RK4 agreement 4.8e-9 vs 3.2e-8, energy balance
+        # <= 5.5e-10.  (With them in, BDF had been faster.)
+        self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000, "quad_err_con": False,
+                     "linear_multistep_method": "adams"}
 
     def make_chunk(self, m: _Mode, n: int) -> Any:
         sim = m.sim
