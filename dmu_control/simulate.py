@@ -646,8 +646,11 @@ def _time_to_zero(T: np.ndarray, G: np.ndarray) -> float | None:
     j = max(1, (G.shape[1] - 1) // 4)
     t0, t1, t2 = T[-1 - 2 * j], T[-1 - j], T[-1]
     best = None
-    for g0, g1, g2 in zip(G[:, -1 - 2 * j], G[:, -1 - j], G[:, -1]):
-        if not g2 > 0 or not g2 < g1:
+    # only functions falling monotonically over the fitted window: an oscillating one (a stuck clutch's
+    # torque margin while the coupling rings after lock-up) is not extrapolated
+    mono = np.all(np.diff(G[:, -1 - 2 * j:], axis=1) < 0, axis=1)
+    for g0, g1, g2, ok in zip(G[:, -1 - 2 * j], G[:, -1 - j], G[:, -1], mono):
+        if not ok or not g2 > 0:
             continue
         # g(s) = g2 + b s + c s^2 with s = t - t2 through the three samples
         s0, s1 = t0 - t2, t1 - t2
