@@ -44,8 +44,9 @@ def ramp(p0: float, offset: float, rate: float, p_hold: float) -> PressureSchedu
 
 
 def _simulate(drive: Drive, sched: PressureSchedule, t_end: float, **sim_kw: Any) -> SimulationResult:
+    """One ramp: a one-shot simulator (built for one run: ``adaptive=False``)."""
     d = build_drive(drive.scenario, "lamellar", drive.gear, schedule=sched)
-    return Simulator(d, **sim_kw).run(t_end)
+    return Simulator(d, adaptive=False, **sim_kw).run(t_end)
 
 
 #: The OCP's seeding ramp needs no 1e-10 accuracy: the optimum does not depend on the guess (to 1e-9 for

@@ -354,7 +354,7 @@ def closed_loop_simulator(sc: Scenario, *, rtol: float | None = None, sample_tim
     divide ``sample_time``.
     """
     return Simulator(build_drive(sc, "lamellar"), held_inputs=("p_cmd",), rtol=rtol, chunk=sample_time,
-                     output_step=output_step)
+                     adaptive=False, output_step=output_step)
 
 
 def run_closed_loop(sim: Simulator, ctrl: Any, t_end: float | None = None) -> SimulationResult:

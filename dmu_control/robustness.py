@@ -240,7 +240,7 @@ def evaluate_sample(setup: StudySetup, sample: dict[str, float]) -> dict[str, An
         try:
             if loop == "schedule":  # the continuous schedule, no ECU: the cheapest evaluation
                 res = Simulator(build_drive(sc, "lamellar", schedule=setup.schedule), rtol=setup.rtol,
-                                output_step=setup.output_step).run(t_end)
+                                output_step=setup.output_step, adaptive=False).run(t_end)
             else:
                 res = run_closed_loop(sim, ctrls[loop](), t_end)
             m = engagement_metrics(res, sc, setup.criteria)

@@ -47,6 +47,7 @@ OUTPUT_KEYS: tuple[str, ...] = (
     "Mk", "Mr", "Mpr", "Mt", "Mc", "n1", "n2", "dphi", "slip", "v", "a", "p", "p_cmd", "P_slip", "F_traction",
 )
 _EV_TOL = 1e-9
+_BLOCK = 256  # samples per evaluation of the mapped output and event functions
 
 
 @dataclass(frozen=True)
@@ -168,13 +169,34 @@ class _Mode:
             self._mapped[k] = _Fast(F.map(n) if n > 1 else F, [0, 1, 2], [0])
         return self._mapped[k]
 
+    def _eval(self, F: ca.Function, key: str, T: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """``F`` at the samples.  With ``adaptive=False`` (one-shot simulators) in blocks of one fixed
+        map size: a new map per length costs more to build than the padding of the last block costs
+        to evaluate."""
+        n = len(T)
+        if n == 1 or self.sim.adaptive:  # a simulator for repeated runs: one map per length (cached)
+            return self._map(F, key, n)(T[None, :], X, U)[0]
+        B = _BLOCK
+        G = self._map(F, key, B)
+        out = []
+        for i in range(0, n, B):
+            j = min(i + B, n)
+            Tb, Xb, Ub = T[i:j], X[:, i:j], U[:, i:j]
+            if j - i < B:  # pad with the last sample
+                pad = B - (j - i)
+                Tb = np.concatenate([Tb, np.repeat(Tb[-1:], pad)])
+                Xb = np.concatenate([Xb, np.repeat(Xb[:, -1:], pad, axis=1)], axis=1)
+                Ub = np.concatenate([Ub, np.repeat(Ub[:, -1:], pad, axis=1)], axis=1)
+            out.append(G(Tb[None, :], Xb, Ub)[0][:, : j - i])
+        return np.concatenate(out, axis=1) if len(out) > 1 else out[0]
+
     def outputs(self, T: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Output matrix (rows :data:`OUTPUT_KEYS` + jerk) at the samples."""
-        return self._map(self.out, "out", len(T))(T[None, :], X, U)[0]
+        return self._eval(self.out, "out", T, X, U)
 
     def events(self, T: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Event functions (rows) at the samples; a mode ends when one turns negative."""
-        return self._map(self.g, "g", len(T))(T[None, :], X, U)[0]
+        return self._eval(self.g, "g", T, X, U)
 
     def g_and_rate(self, t: float, x: np.ndarray, uh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Event functions and their time derivatives at one point."""
@@ -199,7 +221,6 @@ class _CvodesBackend:
     """Variable-step CVODES (Adams-Moulton, Newton iterations) integration of each mode."""
 
     name = "cvodes"
-    variable_chunks = True
 
     def __init__(self, rtol: float, atol: float) -> None:
         # The energy quadratures are not in the error test: they start at 0 J
@@ -217,8 +238,11 @@ class _CvodesBackend:
         sim = m.sim
         tau, p0 = ca.SX.sym("tau"), ca.SX.sym("t0")
         sub = lambda e: ca.substitute(e, m._t, p0 + tau)  # noqa: E731
-        dae = {"x": m._x, "p": ca.vertcat(p0, m._uh), "t": tau, "ode": sub(m._xdot), "quad": sub(m._qdot)}
+        # "on" (a control, piecewise constant on the grid) switches the dynamics off after the first
+        # n steps: one integrator serves every call length (CVODES restarts only where it changes, and
+        # the frozen rest costs a few steps); building one per length cost more in one-shot simulators
         grid = np.arange(1, n + 1) * sim.h
+        dae = {"x": m._x, "p": ca.vertcat(p0, m._uh), "t": tau, "ode": sub(m._xdot), "quad": sub(m._qdot)}
         F = _Fast(ca.integrator("chunk", "cvodes", dae, 0.0, grid, self.opts), [0, 2], [0, 2])
 
         def run(t0: float, x0: np.ndarray, uh: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -243,9 +267,7 @@ class _CvodesBackend:
 class _RK4Backend:
     """Fixed-step classical Runge-Kutta, for reference solutions (``dt`` s)."""
 
-    name = "rk4"
-    #: one chunk length: every new length is a new unrolled RK4 map (slow to build), and a restart is free
-    variable_chunks = False
+    name = "rk4"  # one chunk length (adaptive is off): each length would be a new unrolled RK4 map
 
     def __init__(self, dt: float) -> None:
         self.dt = dt
@@ -333,6 +355,12 @@ class Simulator:
         event-free calls then double in length up to ``max_chunk``.
     max_chunk : float
         Longest integrator call, s.
+    adaptive : bool
+        Integrator calls of varying length (doubling, aimed at predicted
+        events; fewer CVODES restarts), each length an integrator built once
+        (~0.7 ms).  ``False``: calls of ``chunk`` s only and one integrator
+        per mode, for one-shot simulators (sweep samples, ramp grids) whose
+        build time matters more than their run time.
     held_inputs : sequence of str
         Inputs (e.g. ``"p_cmd"``) that are *not* taken from the drive's
         schedule but held between samples and set by a :class:`Controller`
@@ -342,7 +370,7 @@ class Simulator:
 
     def __init__(self, drive: Drive, *, rtol: float | None = None, output_step: float | None = None,
                  method: str = "cvodes", dt: float = 1e-5, chunk: float = 0.25, max_chunk: float = 2.0,
-                 held_inputs: Sequence[str] = ()) -> None:
+                 adaptive: bool = True, held_inputs: Sequence[str] = ()) -> None:
         sc = drive.scenario
         self.drive = drive
         self.chain = drive.chain
@@ -356,6 +384,7 @@ class Simulator:
         self.K = max(1, round(chunk / self.h))
         self.K_max = max(self.K, round(max_chunk / self.h))
         self.K_min = min(self.K, 16)
+        self.adaptive = bool(adaptive) and method == "cvodes"
         rtol = float(rtol or sc.simulation.rtol)
         if method == "cvodes":
             # atol = rtol / 100: states that start at zero (vehicle speed, angles) are resolved
@@ -514,8 +543,8 @@ class Simulator:
             else:
                 n_left = max(1, int(math.floor((t_stop - t) / h + 1e-9)))
                 # a short rest is taken in the same call (a restart costs more than the extra length)
-                rest = n_left <= 2 * n_len and not aimed and self.backend.variable_chunks
-                T, X, dQ = m.chunk(n_left if rest else n_len)(t, x, self._uh)
+                rest = n_left <= 2 * n_len and not aimed and self.adaptive
+                T, X, dQ = m.chunk(min(n_left if rest else n_len, self.K_max))(t, x, self._uh)
                 chunked = True
                 keep = T <= t_stop + 1e-9 * h  # samples past the stop are discarded, never relabelled
                 T, X, Q = T[keep], X[:, keep], q[:, None] + dQ[:, keep]
@@ -531,7 +560,7 @@ class Simulator:
             if hit is None:
                 cur.add(T, X, Q, self._uh)
                 t, x, q = float(T[-1]), X[:, -1].copy(), Q[:, -1].copy()
-                if chunked and self.backend.variable_chunks:
+                if chunked and self.adaptive:
                     n_len, aimed = self._next_length(n_len, G, T)
                 continue
             # the bracket [ta, tb] and its start state
@@ -603,9 +632,8 @@ class Simulator:
                 reach = 0.7 * tau if tau > 0.25 else 1.1 * tau
                 m = max(self.K_min, math.ceil(reach / self.h) + 2)
                 if m < n:
-                    return -(-m // 32) * 32, True  # multiples of 32 steps: few distinct integrators
-        # powers of two: few distinct integrators per mode
-        return min(self.K_max, 1 << max(0, (n - 1).bit_length())), False
+                    return m, True
+        return n, False
 
     def _set_held(self, values: dict[str, float]) -> None:
         for n, v in values.items():

@@ -345,7 +345,7 @@ def _simulation(sc: Any) -> dict[str, Any]:
     from .simulate import Simulator
 
     variant = "lamellar" if sc.clutch is not None else "flexible"
-    m = compute_metrics(Simulator(build_drive(sc, variant)).run())
+    m = compute_metrics(Simulator(build_drive(sc, variant), adaptive=False).run())
     return _scalars(m)
 
 
