@@ -8,7 +8,8 @@ the same run: the scipy SLSQP single-shooting baseline (20 knots) time and cost.
 
 Usage::
 
-    python benchmarks/ocp_speed.py [--N 50 100 ...] [--scenario railcar_laden] [--scipy-maxiter 15] [--json]
+    python benchmarks/ocp_speed.py [--N 50 100 ...] [--scenario railcar_laden] [--scipy-maxiter 15]
+        [--solver ipopt|fatrop] [--json]
 
 ``--json`` prints ``{"rows": [{"N", "build_s", "cold_solve_s", "iterations",
 "warm_solve_s", "cost"}], "scipy_baseline": {"solve_s", "cost"}}``.
@@ -34,6 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scipy-knots", type=int, default=20)
     ap.add_argument("--scipy-maxiter", type=int, default=15)
     ap.add_argument("--no-scipy", action="store_true")
+    ap.add_argument("--solver", choices=O.SOLVERS, default="ipopt",
+                    help="NLP solver (fatrop: the same OCP ordered stage by stage)")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON only")
     a = ap.parse_args(argv)
     sc = load(resolve(a.scenario))
@@ -42,11 +45,11 @@ def main(argv: list[str] | None = None) -> int:
     rows, extra = [], []
     for N in a.N:
         t0 = time.perf_counter()
-        P = O.PressureOCP(sc, N=N)
+        P = O.PressureOCP(sc, N=N, solver=a.solver)
         build = time.perf_counter() - t0
         cold = P.solve(w)  # the default cold start from the simulated-ramp guess
         guess = cold["guess_time_s"]
-        P2 = O.PressureOCP(heavier, N=N)
+        P2 = O.PressureOCP(heavier, N=N, solver=a.solver)
         warm = P2.solve(w, cold["w"], cold["lam_x"], cold["lam_g"])
         rows.append({"N": N, "build_s": build, "cold_solve_s": cold["solve_time_s"], "iterations": cold["iterations"],
                      "warm_solve_s": warm["solve_time_s"], "cost": cold["f"]})

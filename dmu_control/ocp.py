@@ -83,7 +83,6 @@ SUMMARY_KEYS: tuple[str, ...] = (
     "min_engine_speed_rpm", "adhesion_utilisation", "clutch_temperature_rise_K",
 )
 
-_FATROP_TRY = bool(__import__("os").environ.get("DMU_TRY_FATROP"))
 _REG = 1e-3  # weight of the rate regularisation (keeps the rate profile unique where the cost is flat)
 _KJ = 1e3
 
@@ -376,6 +375,145 @@ def _collocation(f: ca.Function, nz: int, d: int) -> ca.Function:
 RADAU_TAU = {d: [0.0, *ca.collocation_points(d, "radau")] for d in (1, 2, 3, 4, 5)}
 
 
+class _StageNLP:
+    """The same OCP ordered stage by stage, for fatrop's structure-exploiting interior point.
+
+    Fatrop solves OCPs whose variables come stage by stage (``x_k, u_k``) and
+    whose constraints are, per stage, the gap ``x_{k+1} - F(x_k, u_k)``
+    followed by that stage's path constraints.  The block NLP of
+    :class:`PressureOCP` couples every stage through the free sub-phase
+    durations; here they are states copied from stage to stage
+    (``T_{k+1} = T_k``), the collocation points are stage controls, and the
+    collocation residuals are path equalities.  Stage ``k < N`` is slip
+    interval ``k``, stage ``N + j`` settle interval ``j``.  The equations are
+    the OCP's (:func:`_collocation` of the same :func:`_model` functions);
+    only the order differs.  ``to_block`` / ``from_block`` map decision
+    vectors to and from the block layout, so everything downstream (guess,
+    trajectory, metrics, export) is shared.
+    """
+
+    def __init__(self, P: PressureOCP) -> None:
+        L, N, N2, d, nz = P.L, P.N, P.N2, P.d, P.L.nz
+        nph = len(P.n_ph)
+        K = N + N2  # intervals; stages 0..K
+        sc_z = np.asarray(L.scale, float)
+        sc_c = np.tile(sc_z, d)
+        nx = nz + nph
+        nu = [nz * d + (1 if k < N else 0) for k in range(K)] + [0]
+        X = [ca.MX.sym(f"x{k}", nx) for k in range(K + 1)]
+        U = [ca.MX.sym(f"u{k}", nu[k]) for k in range(K)]
+        wj, we, wt = ca.MX.sym("wj"), ca.MX.sym("we"), ca.MX.sym("wt")
+        phase_of = np.concatenate([np.full(n, i) for i, n in enumerate(P.n_ph)]).astype(int)
+        r = {k_: i for i, k_ in enumerate(_OUT)}
+        g: list[Any] = []
+        lbg: list[np.ndarray] = []
+        ubg: list[np.ndarray] = []
+        tags: list[str] = []
+        ng = [0] * (K + 1)
+
+        def add(k: int, expr: Any, lo: Any, hi: Any, tag: str, gap: bool = False) -> None:
+            expr = ca.vec(expr)
+            n = expr.shape[0]
+            g.append(expr)
+            lbg.append(np.broadcast_to(np.asarray(lo, float), (n,)).copy())
+            ubg.append(np.broadcast_to(np.asarray(hi, float), (n,)).copy())
+            tags.extend([tag] * n)
+            if not gap:
+                ng[k] += n
+
+        def Z(k: int) -> Any:
+            return X[k][:nz] * sc_z
+
+        def Tph(k: int) -> Any:
+            return X[k][nz:]
+
+        J = 0.0
+        slip_lo, slip_hi, slip_tags = P._slip_lo, P._slip_hi, P._slip_tags
+        h2 = P.T2 / N2
+        path: list[list[tuple[Any, Any, Any, str]]] = [[] for _ in range(K + 1)]
+        path[0].append((ca.sum1(Tph(0)), 0.0, P.t_max, "engagement time <= T_max"))
+        for k in range(K):
+            Ck = U[k][:nz * d] * sc_c
+            if k < N:
+                i = int(phase_of[k])
+                h = Tph(k)[i] / P.n_ph[i]
+                uk = U[k][nz * d] * P.rate
+                res, end = P._G1s[i](Z(k), Ck, uk, h)
+                J = J + _REG * h * U[k][nz * d] ** 2
+            else:
+                uk = P.rate
+                res, end = P._G2(Z(k), Ck, uk, h2)
+            # the gap first, in the form x_{k+1} - F(x_k, u_k) fatrop's structure check requires
+            add(k, ca.vertcat(X[k + 1][:nz] - end / sc_z, X[k + 1][nz:] - Tph(k)), 0.0, 0.0, "dynamics", gap=True)
+            path[k].append((res / sc_c, 0.0, 0.0, "dynamics"))
+            # node k+1's constraints belong to stage k+1 (they depend on its state only)
+            if k < N:
+                out = P._models1[int(phase_of[k])][1](Z(k + 1), 0.0)
+                path[k + 1] += [
+                    (out[r["slip"]] / 10.0, slip_lo[k] / 10.0, slip_hi[k] / 10.0, slip_tags[k]),
+                    (out[r["v"]], 0.0, math.inf, "vehicle speed >= 0"),
+                    ((out[r["w_engine"]] - P.w_min) / 10.0, 0.0, math.inf, "engine speed >= stall + margin"),
+                    ((out[r["adhesion"]] - out[r["F_traction"]]) / 1e4, 0.0, math.inf, "traction <= adhesion"),
+                ]
+                if k == N - 1:
+                    path[k + 1].append((out[r["slip_dot"]] / 10.0, 0.0, 0.0, "no lurch: dslip/dt(T) = 0"))
+            else:
+                out = P.out2(Z(k + 1), P.rate)
+                path[k + 1] += [
+                    ((out[r["cap"]] - out[r["lam"]]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity"),
+                    ((out[r["cap"]] + out[r["lam"]]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity"),
+                    ((out[r["w_engine"]] - P.w_min) / 10.0, 0.0, math.inf, "engine speed >= stall + margin"),
+                    ((out[r["adhesion"]] - out[r["F_traction"]]) / 1e4, 0.0, math.inf, "traction <= adhesion"),
+                ]
+            for expr, lo, hi, tag in path[k]:
+                add(k, expr, lo, hi, tag)
+        for expr, lo, hi, tag in path[K]:
+            add(K, expr, lo, hi, tag)
+        Jjerk = X[K][L.i_J] * sc_z[L.i_J]
+        Eslip = X[N][L.i_E] * sc_z[L.i_E]
+        if P.objective == "time":
+            f = ca.sum1(Tph(0)) + J
+        else:
+            f = wj * Jjerk + we * Eslip / _KJ + wt * ca.sum1(Tph(0)) + J
+        w = ca.vertcat(*[v for k in range(K) for v in (X[k], U[k])], X[K])
+        self.nlp = {"x": w, "f": f, "g": ca.vertcat(*g), "p": ca.vertcat(wj, we, wt)}
+        self.lbg, self.ubg, self.g_tags = np.concatenate(lbg), np.concatenate(ubg), tags
+        self.structure = {"N": K, "nx": [nx] * (K + 1), "nu": nu, "ng": ng}
+        # decision-vector maps: stage order <-> block order (index arrays)
+        blk = P._blocks
+        idx: list[int] = []  # stage position -> block position (T copies all map to the block's T)
+
+        def bpos(name: str, row: int, col: int) -> int:
+            o_, r_, _c = blk[name]
+            return o_ + col * r_ + row
+
+        for k in range(K + 1):
+            for j in range(nz):
+                idx.append(bpos("Z1", j, k) if k <= N else bpos("Z2", j, k - N - 1))
+            for i in range(nph):
+                idx.append(bpos("T", i, 0))
+            if k < K:
+                for j in range(nz * d):
+                    idx.append(bpos("C1", j, k) if k < N else bpos("C2", j, k - N))
+                if k < N:
+                    idx.append(bpos("U", 0, k))
+        self.idx = np.array(idx)
+        self.n_w = len(idx)
+        # positions of stage 0's T copy: the block's T is read from there
+        first = np.full(P.n_w, -1)
+        for pos, b in enumerate(self.idx):
+            if first[b] < 0:
+                first[b] = pos
+        self.first = first
+        self.lbx, self.ubx = P.lbx[self.idx], P.ubx[self.idx]
+
+    def from_block(self, w: np.ndarray) -> np.ndarray:
+        return np.asarray(w, float)[self.idx]
+
+    def to_block(self, ws: np.ndarray) -> np.ndarray:
+        return np.asarray(ws, float)[self.first]
+
+
 # --------------------------------------------------------------------------
 # Results
 # --------------------------------------------------------------------------
@@ -470,13 +608,6 @@ class PressureOCP:
         self.solver_name = solver or o.solver
         if self.solver_name not in SOLVERS:
             raise ModelError(f"unknown NLP solver {self.solver_name!r} (use {', '.join(SOLVERS)})")
-        if self.solver_name == "fatrop" and not _FATROP_TRY:
-            # Measured with CasADi 3.8.2 (set DMU_TRY_FATROP=1 to repeat it): fatrop's structure detection
-            # needs the decision vector stage by stage (x0, u0, x1, ...) with only stage-to-stage couplings;
-            # the free sub-phase durations couple every stage and it refuses the problem, after printing a
-            # warning per constraint row.
-            raise ModelError("the fatrop solver cannot take this OCP (its structure detection needs a stage-wise "
-                             "NLP without global variables such as the free engagement time); use --solver ipopt")
         self.rate = cl.max_pressure_rate if cl.max_pressure_rate > 0 else (cl.max_pressure - cl.kiss_pressure) / 0.05
         self.e_max = slip_energy_limit(sc) if energy_limit is None else float(energy_limit)
         self.w_min = min_engine_speed(sc)
@@ -506,6 +637,7 @@ class PressureOCP:
         f2, self.out2 = _model(self.drive, L, m2)
         G1s = [_collocation(f, L.nz, d) for f, _ in models1]
         G2 = _collocation(f2, L.nz, d)
+        self._G1s, self._models1, self._G2 = G1s, models1, G2
 
         N, N2, nz = self.N, self.N2, L.nz
         blocks = [("T", nph, 1), ("Z1", nz, N + 1), ("C1", nz * d, N), ("U", 1, N), ("Z2", nz, N2),
@@ -615,6 +747,9 @@ class PressureOCP:
         self.lbx, self.ubx = lbx, ubx
         self._Y = ca.Function("Y", [w], [Y1, Y2, yT, self.out2(Z1[:, N], self.rate)])
         self._nlp = nlp
+        self._stage: _StageNLP | None = None
+        if self.solver_name == "fatrop":
+            self._stage = _StageNLP(self)
         self._solvers: dict[bool | str, Any] = {}
         self._solver(warm=False)
         self.build_time_s = time.perf_counter() - t_build
@@ -729,18 +864,16 @@ class PressureOCP:
             opts = {"expand": True, "print_time": False, "ipopt": io}
             S = ca.nlpsol("ocp", "ipopt", self._nlp, opts)
         else:
-            opts = {"expand": True, "print_time": False, "structure_detection": "auto",
-                    "equality": [bool(v) for v in (self.lbg == self.ubg)],
-                    "fatrop": {"print_level": 0, "tol": 1e-8, "max_iter": 500}}
-            try:
-                S = ca.nlpsol("ocp", "fatrop", self._nlp, opts)
-            except RuntimeError:
-                # Measured (CasADi 3.8.2): fatrop's structure detection needs the decision vector ordered
-                # stage by stage (x0, u0, x1, ...) with only stage-to-stage couplings; the free sub-phase
-                # durations and the block layout of this NLP couple every stage, so it refuses the problem.
-                raise ModelError("the fatrop solver cannot take this OCP (its structure detection needs a "
-                                 "stage-wise NLP without global variables such as the free engagement time); "
-                                 "use --solver ipopt") from None
+            st = self._stage
+            assert st is not None
+            # (fatrop 3.8.2 through CasADi has no warm_start_init_point: a re-solve starts from the
+            # previous primal point, with a small initial barrier)
+            fo: dict[str, Any] = {"print_level": 0, "tol": 1e-8, "max_iter": 300}
+            if warm:
+                fo["mu_init"] = 1e-5
+            opts = {"expand": True, "print_time": False, "structure_detection": "manual", **st.structure,
+                    "equality": [bool(v) for v in (st.lbg == st.ubg)], "fatrop": fo}
+            S = ca.nlpsol("ocp", "fatrop", st.nlp, opts)
         self._solvers[warm] = S
         return S
 
@@ -839,32 +972,47 @@ class PressureOCP:
         """
         # (Dual warm starts used to stall MUMPS's first factorisation above N = 200; with MUMPS's scaling
         # off and the QAMD ordering they re-solve N = 400 and 800 in 4-6 iterations, measured.)
-        warm = lam_g0 is not None and self.solver_name == "ipopt"
+        st_nlp = self._stage
+        warm = lam_g0 is not None and (st_nlp is None or len(lam_g0) == len(st_nlp.lbg))
         S = self._solver("robust" if robust and not warm and self.solver_name == "ipopt" else warm)
         t_guess = time.perf_counter()
         info: dict[str, Any] = {}
         if w0 is None:
             w0, info = self.default_guess(weights)
         t_guess = time.perf_counter() - t_guess
-        args: dict[str, Any] = {"x0": w0, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg,
-                                "p": [weights.w_jerk, weights.w_energy, weights.w_time]}
-        if warm:
-            args["lam_x0"], args["lam_g0"] = lam_x0, lam_g0
+        pw = [weights.w_jerk, weights.w_energy, weights.w_time]
+        if st_nlp is None:
+            args: dict[str, Any] = {"x0": w0, "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg,
+                                    "p": pw}
+            if warm:
+                args["lam_x0"], args["lam_g0"] = lam_x0, lam_g0
+        else:  # the stage-wise NLP: decision vectors and bound multipliers mapped from the block layout
+            args = {"x0": st_nlp.from_block(w0), "lbx": st_nlp.lbx, "ubx": st_nlp.ubx, "lbg": st_nlp.lbg,
+                    "ubg": st_nlp.ubg, "p": pw}
+            if warm:
+                args["lam_g0"] = lam_g0
+                if lam_x0 is not None:
+                    args["lam_x0"] = st_nlp.from_block(lam_x0)
         t0 = time.perf_counter()
         r = S(**args)
         dt = time.perf_counter() - t0 + t_guess  # a cold solve's time includes building its guess
         st = S.stats()
         w = np.array(r["x"]).ravel()
+        lam_x = np.array(r["lam_x"]).ravel()
+        if st_nlp is not None:
+            w, lam_x = st_nlp.to_block(w), st_nlp.to_block(lam_x)
         viol = self.violation(w)
         status = str(st.get("return_status", ""))
+        if st_nlp is not None:  # fatrop reports an integer return code (0: converged)
+            status = "Solve_Succeeded" if st.get("success", False) else f"fatrop return code {status}"
         ok = bool(st.get("success", False)) or status == "Solved_To_Acceptable_Level"
         # The model has kinks (full-load curve, governor saturation): IPOPT can
         # end up hopping across one with the cost settled to many digits.  A
         # primal-feasible last iterate is usable; the replay then decides.
         usable = ok or (status == "Maximum_Iterations_Exceeded" and viol <= 1e-5)
-        return {"w": w, "lam_x": np.array(r["lam_x"]).ravel(), "usable": usable, "violation": viol,
+        return {"w": w, "lam_x": lam_x, "usable": usable, "violation": viol,
                 "lam_g": np.array(r["lam_g"]).ravel(), "f": float(r["f"]),
-                "status": str(st.get("return_status", "")),
+                "status": status,
                 "success": ok,
                 "iterations": int(st.get("iter_count", -1)), "solve_time_s": dt,
                 "t_wall_solver_s": float(st.get("t_wall_total", dt) or dt), "warm": warm,
@@ -917,7 +1065,8 @@ class PressureOCP:
         """Inequality constraints and bounds with non-zero multipliers at the optimum."""
         out: list[str] = []
         lg = sol["lam_g"]
-        for tag, lam, lo, hi in zip(self.g_tags, lg, self.lbg, self.ubg):
+        g_nlp: Any = self._stage if self._stage is not None else self
+        for tag, lam, lo, hi in zip(g_nlp.g_tags, lg, g_nlp.lbg, g_nlp.ubg):
             if lo != hi and abs(lam) > tol and tag not in out:
                 out.append(tag)
         lx = sol["lam_x"]

@@ -201,9 +201,22 @@ def test_cli_pareto_ten_points(tmp_path):
     assert len(lines) == 11 and (out / "pareto.png").is_file()
 
 
-def test_fatrop_is_refused_in_one_line(tmp_path, capsys):
-    rc = main(["optimize", "railcar_laden", "--solver", "fatrop", "--no-baseline", "--out", str(tmp_path / "f"),
-               "--quiet"])
-    assert rc == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "fatrop" in err[0] and "ipopt" in err[0]
+def test_fatrop_solves_the_stage_wise_nlp_to_the_same_optimum(laden):
+    # the stage-wise reordering (sub-phase durations as states copied stage to stage) is the same problem
+    ref = O.PressureOCP(laden, N=50)
+    fat = O.PressureOCP(laden, N=50, solver="fatrop")
+    g = ref.initial_guess()
+    r_ref, r_fat = ref.solve(O.Weights(), g), fat.solve(O.Weights(), g)
+    assert r_fat["success"] and r_fat["status"] == "Solve_Succeeded"
+    assert r_fat["f"] == pytest.approx(r_ref["f"], rel=1e-6)
+    np.testing.assert_allclose(fat.unpack(r_fat["w"])["T_phases"], ref.unpack(r_ref["w"])["T_phases"], rtol=1e-4)
+    # the block <-> stage maps are inverse on the block variables
+    assert np.array_equal(fat._stage.to_block(fat._stage.from_block(r_ref["w"])), r_ref["w"])
+
+
+def test_cli_optimize_with_fatrop(tmp_path):
+    out = tmp_path / "f"
+    assert main(["optimize", "railcar_laden", "--N", "50", "--solver", "fatrop", "--no-baseline", "--out", str(out),
+                 "--quiet"]) == 0
+    doc = json.loads((out / "schedule.json").read_text())
+    assert doc["solver"] == "fatrop" and doc["status"] == "Solve_Succeeded" and doc["replay"]
