@@ -29,9 +29,11 @@ brake would do, and the simulator (stick-slip events) reproduces it.
 
 Decision variables (scaled to O(1..100): angles in rad, speeds in 10 rad/s,
 pressures in bar, energies in 100 kJ): the engagement time ``T``, the states
-at the nodes of both phases (multiple shooting, one RK4 integrator with
-sub-steps mapped over the intervals with ``F.map(N)``) and the command rate
-``dp_cmd/dt`` per interval.  The command ``p_cmd`` is a state, so the
+at the nodes and collocation points of both phases (direct collocation,
+Radau IIA of degree ``optimization.collocation_degree``, one collocation
+function per sub-phase mapped over its intervals with ``G.map(n)``) and the
+command rate ``dp_cmd/dt`` per interval.  IPOPT solves this block-ordered NLP;
+for fatrop the same problem is ordered stage by stage (:class:`_StageNLP`).  The command ``p_cmd`` is a state, so the
 pressure is continuous, its rate bounded by ``clutch.max_pressure_rate``, and
 the exported schedule (piecewise linear) is *exactly* what the OCP used.  The
 actual pressure follows through the hydraulic lag of the drive.

@@ -19,8 +19,10 @@ Each integrator call restarts CVODES, which costs about as much as a few
 tenths of a second of steady integration; so an event-free call is followed by
 one twice as long, aimed short of the next event that the event functions'
 parabolic extrapolation predicts (integrating on past an event is wasted, and
-costly, since the mode's physics no longer holds there).  At lock-up the speeds are projected
-onto the constraint with a momentum-conserving (mass-weighted) projection.
+costly, since the mode's physics no longer holds there).  One-shot simulators
+(``adaptive=False``) keep calls of one length: each length is an integrator to
+build.  At lock-up the speeds are projected onto the constraint with a
+momentum-conserving (mass-weighted) projection.
 Several clutches and brakes may stick and slip at once; after each event the
 mode set is made consistent (stuck clutches over capacity are released one at
 a time, the worst first).
@@ -238,9 +240,6 @@ class _CvodesBackend:
         sim = m.sim
         tau, p0 = ca.SX.sym("tau"), ca.SX.sym("t0")
         sub = lambda e: ca.substitute(e, m._t, p0 + tau)  # noqa: E731
-        # "on" (a control, piecewise constant on the grid) switches the dynamics off after the first
-        # n steps: one integrator serves every call length (CVODES restarts only where it changes, and
-        # the frozen rest costs a few steps); building one per length cost more in one-shot simulators
         grid = np.arange(1, n + 1) * sim.h
         dae = {"x": m._x, "p": ca.vertcat(p0, m._uh), "t": tau, "ode": sub(m._xdot), "quad": sub(m._qdot)}
         F = _Fast(ca.integrator("chunk", "cvodes", dae, 0.0, grid, self.opts), [0, 2], [0, 2])
