@@ -540,7 +540,7 @@ class Simulator:
                 T, X, Q = np.array([t + H]), xf[:, None], (q + dq)[:, None]
                 chunked = False
             else:
-                n_left = max(1, int(math.floor((t_stop - t) / h + 1e-9)))
+                n_left = max(1, math.floor((t_stop - t) / h + 1e-9))
                 # a short rest is taken in the same call (a restart costs more than the extra length)
                 rest = n_left <= 2 * n_len and not aimed and self.adaptive
                 T, X, dQ = m.chunk(min(n_left if rest else n_len, self.K_max))(t, x, self._uh)
