@@ -133,6 +133,18 @@ def test_optimum_does_not_depend_on_small_changes_of_the_seed(laden, noise):
     assert r["iterations"] <= 20
 
 
+def test_collocation_degree_2_and_3_agree(laden):
+    # degree 2 is the default for speed; the cost changes by well under the N-refinement tolerance
+    c = {}
+    for deg in (2, 3):
+        sc = dataclasses.replace(laden, optimization=dataclasses.replace(laden.optimization, collocation_degree=deg))
+        P = O.PressureOCP(sc, N=50)
+        r = P.solve(O.Weights())
+        assert r["success"] and P.d == deg
+        c[deg] = r["f"]
+    assert abs(c[2] - c[3]) <= 2e-3 * c[3]
+
+
 def test_breakaway_pressure_balances_the_rolling_resistance(laden):
     d = O.build_drive(laden, "lamellar")
     p0 = O.breakaway_pressure(d)

@@ -185,6 +185,26 @@ def test_paper_lamellar_clutch_reproduction():
     assert res.y["Mk"][0] == pytest.approx(1500.0, rel=0.05)
 
 
+@pytest.mark.parametrize("name", ["railcar_laden", "paper_dmmu"])
+def test_adaptive_call_lengths_change_nothing_but_the_restarts(name):
+    """Doubling, event-aimed integrator calls vs calls of one length: the same trajectory to tolerance."""
+    d = build_drive(shipped(name), "lamellar")
+    ra = Simulator(d).run(5.0)
+    rf = Simulator(d, adaptive=False).run(5.0)
+    assert [(e.element, e.mode) for e in ra.events] == [(e.element, e.mode) for e in rf.events]
+    for ea, ef in zip(ra.events, rf.events):
+        assert ea.t == pytest.approx(ef.t, abs=1e-8)
+    grid = np.round(np.arange(0.0, 5.0, 0.01), 9)
+
+    def on_grid(r):
+        i = np.searchsorted(np.round(r.t, 9), grid)
+        return r.x[:, i]
+
+    xa, xf = on_grid(ra), on_grid(rf)
+    scale = np.max(np.abs(xf), axis=1, keepdims=True) + 1e-9
+    assert np.max(np.abs(xa - xf) / scale) < 1e-7
+
+
 def test_simulator_is_reusable_and_deterministic():
     sim = Simulator(build_drive(shipped("paper_dmmu"), "lamellar"))
     r1 = sim.run(3.0)
