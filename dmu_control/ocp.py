@@ -300,6 +300,45 @@ def _layout(drive: Drive) -> _Layout:
 #: Rows of the model's output vector.
 _OUT = ("slip", "slip_dot", "w_engine", "v", "F_traction", "adhesion", "lam", "cap", "a", "jerk", "P_slip", "Mc",
         "p", "p_cmd")
+_ROW = {k: i for i, k in enumerate(_OUT)}
+
+# The OCP's path constraints and cost, written once for both orderings of the NLP (block and stage-wise):
+# each row is (expression, lower, upper, tag or one tag per column); Y holds _OUT rows at nodes (columns).
+
+
+def _slip_node_rows(P: PressureOCP, Y: Any, lo: Any, hi: Any, slip_tags: Any) -> list[tuple[Any, Any, Any, Any]]:
+    """Slip-phase nodes: slip within the sub-phase's mu-table piece (equal to the breakpoint at its end),
+    vehicle not rolling back, engine above stall + margin, traction within adhesion."""
+    r = _ROW
+    return [(Y[r["slip"], :] / 10.0, np.asarray(lo) / 10.0, np.asarray(hi) / 10.0, slip_tags),
+            (Y[r["v"], :], 0.0, math.inf, "vehicle speed >= 0"),
+            ((Y[r["w_engine"], :] - P.w_min) / 10.0, 0.0, math.inf, "engine speed >= stall + margin"),
+            ((Y[r["adhesion"], :] - Y[r["F_traction"], :]) / 1e4, 0.0, math.inf, "traction <= adhesion")]
+
+
+def _lockup_rows(yT: Any) -> list[tuple[Any, Any, Any, Any]]:
+    """At lock-up: both clutch sides accelerate alike (no lurch)."""
+    return [(yT[_ROW["slip_dot"]] / 10.0, 0.0, 0.0, "no lurch: dslip/dt(T) = 0")]
+
+
+def _settle_node_rows(P: PressureOCP, Y: Any) -> list[tuple[Any, Any, Any, Any]]:
+    """Settle-window nodes: stuck torque within the static capacity, engine speed, adhesion."""
+    r = _ROW
+    return [((Y[r["cap"], :] - Y[r["lam"], :]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity"),
+            ((Y[r["cap"], :] + Y[r["lam"], :]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity"),
+            ((Y[r["w_engine"], :] - P.w_min) / 10.0, 0.0, math.inf, "engine speed >= stall + margin"),
+            ((Y[r["adhesion"], :] - Y[r["F_traction"], :]) / 1e4, 0.0, math.inf, "traction <= adhesion")]
+
+
+def _engagement_rows(P: PressureOCP, T: Any) -> list[tuple[Any, Any, Any, Any]]:
+    return [(T, 0.0, P.t_max, "engagement time <= T_max")]
+
+
+def _objective(P: PressureOCP, w: tuple[Any, Any, Any], Jjerk: Any, Eslip: Any, T: Any, reg: Any) -> Any:
+    """Weighted cost (``objective="time"``: T only, to diagnose infeasible designs), plus the rate regularisation."""
+    wj, we, wt = w
+    return T + reg if P.objective == "time" else wj * Jjerk + we * Eslip / _KJ + wt * T + reg
+
 
 
 def _model(drive: Drive, L: _Layout, modes: Sequence[int],
@@ -406,7 +445,6 @@ class _StageNLP:
         U = [ca.MX.sym(f"u{k}", nu[k]) for k in range(K)]
         wj, we, wt = ca.MX.sym("wj"), ca.MX.sym("we"), ca.MX.sym("wt")
         phase_of = np.concatenate([np.full(n, i) for i, n in enumerate(P.n_ph)]).astype(int)
-        r = {k_: i for i, k_ in enumerate(_OUT)}
         g: list[Any] = []
         lbg: list[np.ndarray] = []
         ubg: list[np.ndarray] = []
@@ -429,11 +467,11 @@ class _StageNLP:
         def Tph(k: int) -> Any:
             return X[k][nz:]
 
-        J = 0.0
+        J: Any = 0.0  # the rate regularisation, stage by stage
         slip_lo, slip_hi, slip_tags = P._slip_lo, P._slip_hi, P._slip_tags
         h2 = P.T2 / N2
         path: list[list[tuple[Any, Any, Any, str]]] = [[] for _ in range(K + 1)]
-        path[0].append((ca.sum1(Tph(0)), 0.0, P.t_max, "engagement time <= T_max"))
+        path[0] += _engagement_rows(P, ca.sum1(Tph(0)))
         for k in range(K):
             Ck = U[k][:nz * d] * sc_c
             if k < N:
@@ -448,35 +486,22 @@ class _StageNLP:
             # the gap first, in the form x_{k+1} - F(x_k, u_k) fatrop's structure check requires
             add(k, ca.vertcat(X[k + 1][:nz] - end / sc_z, X[k + 1][nz:] - Tph(k)), 0.0, 0.0, "dynamics", gap=True)
             path[k].append((res / sc_c, 0.0, 0.0, "dynamics"))
-            # node k+1's constraints belong to stage k+1 (they depend on its state only)
+            # node k+1's constraints belong to stage k+1 (they depend on its state only; the outputs
+            # used there do not depend on the rate control)
             if k < N:
                 out = P._models1[int(phase_of[k])][1](Z(k + 1), 0.0)
-                path[k + 1] += [
-                    (out[r["slip"]] / 10.0, slip_lo[k] / 10.0, slip_hi[k] / 10.0, slip_tags[k]),
-                    (out[r["v"]], 0.0, math.inf, "vehicle speed >= 0"),
-                    ((out[r["w_engine"]] - P.w_min) / 10.0, 0.0, math.inf, "engine speed >= stall + margin"),
-                    ((out[r["adhesion"]] - out[r["F_traction"]]) / 1e4, 0.0, math.inf, "traction <= adhesion"),
-                ]
+                path[k + 1] += _slip_node_rows(P, out, slip_lo[k], slip_hi[k], slip_tags[k])
                 if k == N - 1:
-                    path[k + 1].append((out[r["slip_dot"]] / 10.0, 0.0, 0.0, "no lurch: dslip/dt(T) = 0"))
+                    path[k + 1] += _lockup_rows(out)
             else:
-                out = P.out2(Z(k + 1), P.rate)
-                path[k + 1] += [
-                    ((out[r["cap"]] - out[r["lam"]]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity"),
-                    ((out[r["cap"]] + out[r["lam"]]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity"),
-                    ((out[r["w_engine"]] - P.w_min) / 10.0, 0.0, math.inf, "engine speed >= stall + margin"),
-                    ((out[r["adhesion"]] - out[r["F_traction"]]) / 1e4, 0.0, math.inf, "traction <= adhesion"),
-                ]
+                path[k + 1] += _settle_node_rows(P, P.out2(Z(k + 1), P.rate))
             for expr, lo, hi, tag in path[k]:
                 add(k, expr, lo, hi, tag)
         for expr, lo, hi, tag in path[K]:
             add(K, expr, lo, hi, tag)
         Jjerk = X[K][L.i_J] * sc_z[L.i_J]
         Eslip = X[N][L.i_E] * sc_z[L.i_E]
-        if P.objective == "time":
-            f = ca.sum1(Tph(0)) + J
-        else:
-            f = wj * Jjerk + we * Eslip / _KJ + wt * ca.sum1(Tph(0)) + J
+        f = _objective(P, (wj, we, wt), Jjerk, Eslip, ca.sum1(Tph(0)), J)
         w = ca.vertcat(*[v for k in range(K) for v in (X[k], U[k])], X[K])
         self.nlp = {"x": w, "f": f, "g": ca.vertcat(*g), "p": ca.vertcat(wj, we, wt)}
         self.lbg, self.ubg, self.g_tags = np.concatenate(lbg), np.concatenate(ubg), tags
@@ -694,42 +719,28 @@ class PressureOCP:
         Y1 = ca.horzcat(*Y1s)
         Y2 = self.out2.map(N2)(Z2, u2)
         yT = models1[-1][1](Z1[:, N], U[N - 1])
-        r = {k: i for i, k in enumerate(_OUT)}
         g, lbg, ubg, tags = [], [], [], []
 
-        def add(expr: Any, lo: float, hi: float, tag: str) -> None:
+        def add(expr: Any, lo: Any, hi: Any, tag: Any) -> None:
             expr = ca.vec(expr)
+            n = expr.shape[0]
             g.append(expr)
-            lbg.append(np.full(expr.shape[0], lo))
-            ubg.append(np.full(expr.shape[0], hi))
-            tags.extend([tag] * expr.shape[0])
+            lbg.append(np.broadcast_to(np.asarray(lo, float), (n,)).copy())
+            ubg.append(np.broadcast_to(np.asarray(hi, float), (n,)).copy())
+            tags.extend([tag] * n if isinstance(tag, str) else tag)
 
         add(gap1, 0.0, 0.0, "dynamics")
         add(gap2, 0.0, 0.0, "dynamics")
-        # slip within the mu-table segment of each sub-phase; equal to the breakpoint at its end
-        g.append(ca.vec(Y1[r["slip"], :]) / 10.0)
-        lbg.append(self._slip_lo / 10.0)
-        ubg.append(self._slip_hi / 10.0)
-        tags.extend(self._slip_tags)
-        add(Y1[r["v"], :], 0.0, math.inf, "vehicle speed >= 0")
-        add((Y1[r["w_engine"], :] - self.w_min) / 10.0, 0.0, math.inf, "engine speed >= stall + margin")
-        add((Y1[r["adhesion"], :] - Y1[r["F_traction"], :]) / 1e4, 0.0, math.inf, "traction <= adhesion")
-        add(yT[r["slip_dot"]] / 10.0, 0.0, 0.0, "no lurch: dslip/dt(T) = 0")
-        add((Y2[r["cap"], :] - Y2[r["lam"], :]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity")
-        add((Y2[r["cap"], :] + Y2[r["lam"], :]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity")
-        add((Y2[r["w_engine"], :] - self.w_min) / 10.0, 0.0, math.inf, "engine speed >= stall + margin")
-        add((Y2[r["adhesion"], :] - Y2[r["F_traction"], :]) / 1e4, 0.0, math.inf, "traction <= adhesion")
-        add(T, 0.0, self.t_max, "engagement time <= T_max")
+        for row in (_slip_node_rows(self, Y1, self._slip_lo, self._slip_hi, self._slip_tags) + _lockup_rows(yT)
+                    + _settle_node_rows(self, Y2) + _engagement_rows(self, T)):
+            add(*row)
         self.g_tags = tags
         self.lbg = np.concatenate(lbg)
         self.ubg = np.concatenate(ubg)
         Jjerk = Z2f[L.i_J, -1]
         Eslip = Z1[L.i_E, N]
         reg = _REG * ca.sum2(h1row * Us**2)
-        if objective == "time":
-            J = T + reg
-        else:
-            J = wj * Jjerk + we * Eslip / _KJ + wt * T + reg
+        J = _objective(self, (wj, we, wt), Jjerk, Eslip, T, reg)
         self._terms = ca.Function("terms", [w], [Jjerk, Eslip, T, reg])
         nlp = {"x": w, "f": J, "g": ca.vertcat(*g), "p": ca.vertcat(wj, we, wt)}
         # bounds
