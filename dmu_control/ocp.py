@@ -525,7 +525,6 @@ class _StageNLP:
                 if k < N:
                     idx.append(bpos("U", 0, k))
         self.idx = np.array(idx)
-        self.n_w = len(idx)
         # positions of stage 0's T copy: the block's T is read from there
         first = np.full(P.n_w, -1)
         for pos, b in enumerate(self.idx):
@@ -953,19 +952,13 @@ class PressureOCP:
         w = self.pack({"T": Tph[:, None], "Z1": Z1, "C1": C1, "U": U[None, :], "Z2": Z2, "C2": C2})
         return np.clip(w, self.lbx, self.ubx)
 
-    def default_guess(self, weights: Weights) -> tuple[np.ndarray, dict[str, Any]]:
-        """The cold-start guess: the simulated ramp (:meth:`initial_guess`), at every N.
+    def initial_guess(self) -> np.ndarray:
+        """The cold-start guess: a simulated linear ramp that locks up well within ``T_max``.
 
         With the mu table evaluated piece by piece per sub-phase and MUMPS's
-        scaling off, IPOPT converges from it in 7-20 iterations for N = 50..800
-        (measured on railcar_laden), so the former mesh continuation from a
-        solved N = 50 problem is no longer needed.
+        scaling off, IPOPT converges from it in 11-19 iterations for
+        N = 50..800 (measured on railcar_laden; no mesh continuation needed).
         """
-        del weights
-        return self.initial_guess(), {}
-
-    def initial_guess(self) -> np.ndarray:
-        """A guess from a simulated linear ramp that locks up well within ``T_max``."""
         from .baselines import guess_ramp
 
         _sched, res, t_lock = guess_ramp(self.drive, self.p0, self.p_hold, self.t_max, self.T2)
@@ -986,12 +979,12 @@ class PressureOCP:
         # (Dual warm starts used to stall MUMPS's first factorisation above N = 200; with MUMPS's scaling
         # off and the QAMD ordering they re-solve N = 400 and 800 in 4-6 iterations, measured.)
         st_nlp = self._stage
+        # multipliers of the other ordering (IPOPT's block NLP given to fatrop) leave a primal start only
         warm = lam_g0 is not None and (st_nlp is None or len(lam_g0) == len(st_nlp.lbg))
         S = self._solver("robust" if robust and not warm and self.solver_name == "ipopt" else warm)
         t_guess = time.perf_counter()
-        info: dict[str, Any] = {}
         if w0 is None:
-            w0, info = self.default_guess(weights)
+            w0 = self.initial_guess()
         t_guess = time.perf_counter() - t_guess
         pw = [weights.w_jerk, weights.w_energy, weights.w_time]
         if st_nlp is None:
@@ -1029,7 +1022,7 @@ class PressureOCP:
                 "success": ok,
                 "iterations": int(st.get("iter_count", -1)), "solve_time_s": dt,
                 "t_wall_solver_s": float(st.get("t_wall_total", dt) or dt), "warm": warm,
-                "guess_time_s": t_guess, **info}
+                "guess_time_s": t_guess}
 
     # -- post-processing ------------------------------------------------------------
 

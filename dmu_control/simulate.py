@@ -350,8 +350,9 @@ class Simulator:
     dt : float
         RK4 step, s.
     chunk : float
-        Length of the first integrator call after the start or an event, s;
-        event-free calls then double in length up to ``max_chunk``.
+        Length of an integrator call, s; with ``adaptive`` the first one after
+        the start or an event, event-free calls then doubling up to
+        ``max_chunk``.
     max_chunk : float
         Longest integrator call, s.
     adaptive : bool
@@ -620,7 +621,8 @@ class Simulator:
         the time at which an event function, extrapolated by a parabola through
         three recent samples, would reach zero (samples past an event are
         discarded, and integrating on past one costs more: the mode's physics
-        no longer holds there).
+        no longer holds there).  Returns the length and whether it was aimed
+        at a predicted event (an aimed call is not stretched to the stop).
         """
         n = min(2 * n, self.K_max)
         if G is not None and G.shape[0] and G.shape[1] >= 3:
@@ -727,10 +729,11 @@ def _locate(m: _Mode, step: Any, ta: float, xa: np.ndarray, uh: np.ndarray, i: i
         # evaluated point is the event (its state is the integrator's, |g| ~ |g'| * xtol)
         if gi == 0.0 or hi - lo <= xtol or abs(dH) <= xtol:
             return H, xe, dq
-        width = hi - lo
         H_new = H + dH
-        if not lo < H_new < hi or abs(dH) > 0.5 * width:
-            H_new = lo + width * glo / (glo - ghi) if abs(dH) > 0.5 * width and lo < H_new < hi else 0.5 * (lo + hi)
+        if not lo < H_new < hi:  # Newton left the bracket: bisect
+            H_new = 0.5 * (lo + hi)
+        elif abs(dH) > 0.5 * (hi - lo):  # a long Newton step: the secant on the bracket instead
+            H_new = lo + (hi - lo) * glo / (glo - ghi)
         H = H_new
     raise ModelError(f"event location did not converge at t = {ta:.6g} s")  # pragma: no cover
 
