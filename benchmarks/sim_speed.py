@@ -1,8 +1,12 @@
 """Speed of the event-exact start-up simulation, and its accuracy against RK4.
 
 Builds the ``railcar_laden`` lamellar drive and its :class:`Simulator` once,
-then times repeated 5 s start-ups (median wall time over ``--runs`` runs;
-target <= 10 ms on a 2-core machine).  In the same run a fixed-step RK4
+runs it twice (the first run builds the integrators, the second compiles the
+output and event functions to C, cached on disk; both must give identical
+outputs), then times repeated 5 s start-ups (median wall time over ``--runs``
+runs; target <= 10 ms on a 2-core machine) and, for comparison, the same with
+``compiled=False`` (CasADi's VM only, as without a C compiler).  In the same
+run a fixed-step RK4
 reference (``dt = 1e-5`` s) is simulated and the maximum relative error of the
 speeds ``n1``, ``n2`` and ``v`` on the common 1 ms grid is printed with
 PASS/FAIL against 1e-6.
@@ -63,16 +67,31 @@ def main(argv: list[str] | None = None) -> int:
     drive = build_drive(sc, "lamellar")
     sim = Simulator(drive, rtol=args.rtol)
     t_build = time.perf_counter() - t0
-    # first run: compiles the integrators of every visited mode (lazily)
+    # first run: builds the integrators of every visited mode (lazily), CasADi's VM evaluates the outputs
     t0 = time.perf_counter()
     exact = sim.run(args.t_end)
     t_first = time.perf_counter() - t0
-    times = []
-    for _ in range(max(args.runs, 1)):
-        t0 = time.perf_counter()
-        sim.run(args.t_end)
-        times.append(time.perf_counter() - t0)
+    # second run: compiles the output and event functions (C, cached on disk: fast on a later start)
+    t0 = time.perf_counter()
+    second = sim.run(args.t_end)
+    t_second = time.perf_counter() - t0
+    compiled = bool(second.stats["compiled_outputs"])
+    same = all(np.array_equal(exact.y[k], second.y[k]) for k in exact.y)
+
+    def timed(s: Simulator) -> list[float]:
+        out = []
+        for _ in range(max(args.runs, 1)):
+            t0 = time.perf_counter()
+            s.run(args.t_end)
+            out.append(time.perf_counter() - t0)
+        return out
+
+    times = timed(sim)
     med = statistics.median(times)
+    # the same without a C compiler (CasADi's VM only), for comparison
+    vm = Simulator(drive, rtol=args.rtol, compiled=False)
+    vm.run(args.t_end)
+    med_vm = statistics.median(timed(vm))
 
     t0 = time.perf_counter()
     rk_sim = Simulator(drive, method="rk4", dt=args.dt)
@@ -97,7 +116,11 @@ def main(argv: list[str] | None = None) -> int:
         "runs": len(times),
         "build_s": t_build,
         "first_run_s": t_first,
+        "second_run_s": t_second,
+        "compiled_outputs": compiled,
+        "compiled_equals_vm": same,
         "median_run_s": med,
+        "median_run_vm_only_s": med_vm,
         "min_run_s": min(times),
         "max_run_s": max(times),
         "target_s": TARGET_S,
@@ -119,18 +142,21 @@ def main(argv: list[str] | None = None) -> int:
         print(f"scenario {args.scenario}, lamellar, {args.t_end:g} s start-up, rtol {out['rtol']:g}, "
               f"{len(exact.t)} samples, "
               f"events {[(round(e.t, 4), e.element, e.mode) for e in exact.events]}")
-        print(f"build (drive + Simulator): {1e3 * t_build:.1f} ms; first run (compiles modes): "
-              f"{1e3 * t_first:.1f} ms")
+        print(f"build (drive + Simulator): {1e3 * t_build:.1f} ms; first run (builds the integrators): "
+              f"{1e3 * t_first:.1f} ms; second run (compiles the output functions"
+              f"{'' if compiled else ': no C compiler, VM kept'}): {1e3 * t_second:.1f} ms; "
+              f"outputs of the two runs {'identical' if same else 'DIFFER'}")
         print(f"median wall time over {len(times)} runs: {1e3 * med:.2f} ms "
               f"(min {1e3 * min(times):.2f}, max {1e3 * max(times):.2f}; target <= {1e3 * TARGET_S:.0f} ms: "
-              f"{'met' if med <= TARGET_S else 'NOT met'})")
+              f"{'met' if med <= TARGET_S else 'NOT met'}); without compiling (CasADi VM only): "
+              f"{1e3 * med_vm:.2f} ms")
         print(f"RK4 reference dt = {args.dt:g} s: {t_rk4:.2f} s (build + run)")
         print("max relative error vs RK4 on the 1 ms grid: "
               + ", ".join(f"{k} {v:.2e}" for k, v in errors.items())
               + (f"; lock-up time difference {out['rk4_lockup_diff_s']:.2e} s" if out["rk4_lockup_diff_s"]
                  is not None else ""))
         print(f"{'PASS' if ok else 'FAIL'}: worst {worst:.2e} {'<=' if ok else '>'} {TOL:g}")
-    return 0 if ok else 1
+    return 0 if ok and same else 1
 
 
 if __name__ == "__main__":

@@ -84,6 +84,13 @@ class Drive:
             return {}
         return {"p_cmd": self.schedule(bk, t, self.scenario.hydraulics.dead_time)}
 
+    def time_events(self) -> tuple[float, ...]:
+        """Times at which the inputs have a kink, s: the schedule's knots, delayed by the dead time."""
+        if self.schedule is None:
+            return ()
+        d = self.scenario.hydraulics.dead_time
+        return tuple(t + d for t in self.schedule.t_s if t + d > 0)
+
     def outputs(self, bk: Backend, ev: dict[str, Any]) -> dict[str, Any]:
         """Named output quantities from a :meth:`Chain.evaluate` result (SI)."""
         sc, n = self.scenario, self.names

@@ -42,6 +42,7 @@ import casadi as ca
 import numpy as np
 
 from .chain import BACKWARD, CASADI, FORWARD, MODE_NAMES, NUMPY, STUCK
+from .compiled import compile_function
 from .errors import ModelError
 from .powertrain import Drive
 
@@ -50,6 +51,8 @@ OUTPUT_KEYS: tuple[str, ...] = (
 )
 _EV_TOL = 1e-9
 _BLOCK = 256  # samples per evaluation of the mapped output and event functions
+_KINK_SPACING = 0.1  # s: a schedule kink at least this far from the others ends an integrator call
+_MIN_COMPILED = 32  # fewer samples: CasADi's VM (the padding of a block would cost more)
 
 
 @dataclass(frozen=True)
@@ -124,8 +127,29 @@ class _Fast:
     def __call__(self, *args: Any) -> list[np.ndarray]:
         for a, v in zip(self.ins, args):
             a[:] = np.ravel(np.asarray(v, dtype=float), order="F")
+        return self.trigger()
+
+    def trigger(self) -> list[np.ndarray]:
+        """Evaluate with the inputs as they stand in :attr:`ins` (written in place by the caller)."""
         self.trig()
         return [a.reshape(shape, order="F").copy() for a, shape in self.outs]
+
+
+def _blockwise(G: _Fast, T: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """A function mapped over :data:`_BLOCK` samples, evaluated block by block (the last one padded
+    with its last sample)."""
+    n, B = len(T), _BLOCK
+    out = []
+    for i in range(0, n, B):
+        j = min(i + B, n)
+        Tb, Xb, Ub = T[i:j], X[:, i:j], U[:, i:j]
+        if j - i < B:
+            pad = B - (j - i)
+            Tb = np.concatenate([Tb, np.repeat(Tb[-1:], pad)])
+            Xb = np.concatenate([Xb, np.repeat(Xb[:, -1:], pad, axis=1)], axis=1)
+            Ub = np.concatenate([Ub, np.repeat(Ub[:, -1:], pad, axis=1)], axis=1)
+        out.append(G(Tb[None, :], Xb, Ub)[0][:, : j - i])
+    return np.concatenate(out, axis=1) if len(out) > 1 else out[0]
 
 
 class _Mode:
@@ -163,6 +187,7 @@ class _Mode:
         self._chunks: dict[int, Any] = {}
         self._step: Any = None
         self._mapped: dict[int, _Fast] = {}
+        self._compiled_maps: dict[str, _Fast | None] = {}
         self._t, self._x, self._uh, self._xdot, self._qdot = t, x, uh, xdot, qdot
 
     def _map(self, F: ca.Function, key: str, n: int) -> _Fast:
@@ -171,26 +196,26 @@ class _Mode:
             self._mapped[k] = _Fast(F.map(n) if n > 1 else F, [0, 1, 2], [0])
         return self._mapped[k]
 
+    def _compiled(self, F: ca.Function, key: str) -> _Fast | None:
+        """``F`` mapped over :data:`_BLOCK` samples as compiled C (``None`` without a compiler)."""
+        if key not in self._compiled_maps:
+            C = compile_function(F.map(_BLOCK))
+            self._compiled_maps[key] = None if C is None else _Fast(C, [0, 1, 2], [0])
+        return self._compiled_maps[key]
+
     def _eval(self, F: ca.Function, key: str, T: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """``F`` at the samples.  With ``adaptive=False`` (one-shot simulators) in blocks of one fixed
-        map size: a new map per length costs more to build than the padding of the last block costs
-        to evaluate."""
+        """``F`` at the samples: compiled in blocks once the simulator is run repeatedly, else in
+        CasADi's VM.  With ``adaptive=False`` (one-shot simulators) in blocks of one fixed map size:
+        a new map per length costs more to build than the padding of the last block costs to
+        evaluate."""
         n = len(T)
+        if n >= _MIN_COMPILED and self.sim._compile_now:
+            C = self._compiled(F, key)
+            if C is not None:
+                return _blockwise(C, T, X, U)
         if n == 1 or self.sim.adaptive:  # a simulator for repeated runs: one map per length (cached)
             return self._map(F, key, n)(T[None, :], X, U)[0]
-        B = _BLOCK
-        G = self._map(F, key, B)
-        out = []
-        for i in range(0, n, B):
-            j = min(i + B, n)
-            Tb, Xb, Ub = T[i:j], X[:, i:j], U[:, i:j]
-            if j - i < B:  # pad with the last sample
-                pad = B - (j - i)
-                Tb = np.concatenate([Tb, np.repeat(Tb[-1:], pad)])
-                Xb = np.concatenate([Xb, np.repeat(Xb[:, -1:], pad, axis=1)], axis=1)
-                Ub = np.concatenate([Ub, np.repeat(Ub[:, -1:], pad, axis=1)], axis=1)
-            out.append(G(Tb[None, :], Xb, Ub)[0][:, : j - i])
-        return np.concatenate(out, axis=1) if len(out) > 1 else out[0]
+        return _blockwise(self._map(F, key, _BLOCK), T, X, U)
 
     def outputs(self, T: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Output matrix (rows :data:`OUTPUT_KEYS` + jerk) at the samples."""
@@ -220,45 +245,63 @@ class _Mode:
 
 
 class _CvodesBackend:
-    """Variable-step CVODES (Adams-Moulton, Newton iterations) integration of each mode."""
+    """Variable-step CVODES (Adams-Moulton, Newton iterations) integration of each mode.
+
+    The energy integrals are integrated as extra *states*, scaled by
+    ``1 / e_scale`` so that the absolute tolerance acts on them as
+    ``atol * e_scale`` joules: measured on railcar_laden, CVODES's separate
+    quadrature module (one more callback and corrector per step) took about
+    30 % of the integration time, and with the energies in the error test as
+    states of their natural size the tiny absolute tolerance near 0 J forced
+    37 % more steps.
+    """
 
     name = "cvodes"
 
-    def __init__(self, rtol: float, atol: float) -> None:
-        # The energy quadratures are not in the error test: they start at 0 J
-        # and some stay small, so the absolute tolerance forced tiny steps
-        # (37 % more steps on railcar_laden).  Measured without: energy balance
-        # <= 5e-9 relative on every shipped scenario and variant (limit 1e-6).
-        # Adams-Moulton with Newton iterations, measured against BDF once the
-        # quadratures were out of the error test (railcar_laden, rtol 1e-10):
-        # 13.1 vs 15.0 ms, RK4 agreement 4.8e-9 vs 3.2e-8, energy balance
-        # <= 5.5e-10.  (With them in, BDF had been faster.)
-        self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000, "quad_err_con": False,
+    def __init__(self, rtol: float, atol: float, e_scale: float) -> None:
+        # Adams-Moulton with Newton iterations, measured against BDF (railcar_laden, rtol 1e-10):
+        # 13.1 vs 15.0 ms, RK4 agreement 4.8e-9 vs 3.2e-8.
+        self.opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000,
                      "linear_multistep_method": "adams"}
+        self.e_scale = float(e_scale)
+
+    def _integrator(self, m: _Mode, name: str, tvar: Any, p: Any, sub: Any, grid: Any) -> _Fast:
+        q = ca.SX.sym("q", m._qdot.shape[0])
+        dae = {"x": ca.vertcat(m._x, q), "p": p, "t": tvar,
+               "ode": ca.vertcat(sub(m._xdot), sub(m._qdot) / self.e_scale)}
+        return _Fast(ca.integrator(name, "cvodes", dae, 0.0, grid, self.opts), [0, 2], [0])
 
     def make_chunk(self, m: _Mode, n: int) -> Any:
         sim = m.sim
+        nd, es = sim.nd, self.e_scale
         tau, p0 = ca.SX.sym("tau"), ca.SX.sym("t0")
-        sub = lambda e: ca.substitute(e, m._t, p0 + tau)  # noqa: E731
         grid = np.arange(1, n + 1) * sim.h
-        dae = {"x": m._x, "p": ca.vertcat(p0, m._uh), "t": tau, "ode": sub(m._xdot), "quad": sub(m._qdot)}
-        F = _Fast(ca.integrator("chunk", "cvodes", dae, 0.0, grid, self.opts), [0, 2], [0, 2])
+        F = self._integrator(m, "chunk", tau, ca.vertcat(p0, m._uh),
+                             lambda e: ca.substitute(e, m._t, p0 + tau), grid)
+        xin, pin = F.ins  # written in place (the energies start at 0 J in every call)
 
         def run(t0: float, x0: np.ndarray, uh: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            xf, qf = F(x0, np.r_[t0, uh])
-            return t0 + grid, xf, qf
+            xin[:nd] = x0
+            pin[0], pin[1:] = t0, uh
+            (xf,) = F.trigger()
+            return t0 + grid, xf[:nd], xf[nd:] * es
 
         return run
 
     def make_step(self, m: _Mode) -> Any:
+        sim = m.sim
+        nd, es = sim.nd, self.e_scale
         s, p0, H = ca.SX.sym("s"), ca.SX.sym("t0"), ca.SX.sym("H")
-        sub = lambda e: H * ca.substitute(e, m._t, p0 + H * s)  # noqa: E731
-        dae = {"x": m._x, "p": ca.vertcat(p0, H, m._uh), "t": s, "ode": sub(m._xdot), "quad": sub(m._qdot)}
-        F = _Fast(ca.integrator("step", "cvodes", dae, 0.0, 1.0, self.opts), [0, 2], [0, 2])
+        F = self._integrator(m, "step", s, ca.vertcat(p0, H, m._uh),
+                             lambda e: H * ca.substitute(e, m._t, p0 + H * s), 1.0)
+        xin, pin = F.ins
 
         def run(t0: float, x0: np.ndarray, H: float, uh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            xf, qf = F(x0, np.r_[t0, H, uh])
-            return xf.ravel(), qf.ravel()
+            xin[:nd] = x0
+            pin[0], pin[1], pin[2:] = t0, H, uh
+            (xf,) = F.trigger()
+            xf = xf.ravel()
+            return xf[:nd], xf[nd:] * es
 
         return run
 
@@ -366,11 +409,18 @@ class Simulator:
         schedule but held between samples and set by a :class:`Controller`
         (closed loop) or by ``run(..., u_held=...)``.  They are parameters of
         the compiled integrators, so changing them costs no recompilation.
+    compiled : bool or None
+        Evaluate the output and event functions on the samples as compiled C
+        (:mod:`dmu_control.compiled`; cached on disk, about 0.15 s per function
+        the first time on a machine): ``None`` (default) from the second
+        :meth:`run` on, so a one-shot simulation never waits for the compiler;
+        ``True`` from the first; ``False`` never.  Without a C compiler the
+        VM evaluates them, with the same results.
     """
 
     def __init__(self, drive: Drive, *, rtol: float | None = None, output_step: float | None = None,
                  method: str = "cvodes", dt: float = 1e-5, chunk: float = 0.25, max_chunk: float = 2.0,
-                 adaptive: bool = True, held_inputs: Sequence[str] = ()) -> None:
+                 adaptive: bool = True, held_inputs: Sequence[str] = (), compiled: bool | None = None) -> None:
         sc = drive.scenario
         self.drive = drive
         self.chain = drive.chain
@@ -389,13 +439,37 @@ class Simulator:
         if method == "cvodes":
             # atol = rtol / 100: states that start at zero (vehicle speed, angles) are resolved
             # relatively from the first steps, as the analytic tests demand
-            self.backend: Any = _CvodesBackend(rtol, 0.01 * rtol)
+            self.backend: Any = _CvodesBackend(rtol, 0.01 * rtol, self._energy_scale())
         elif method == "rk4":
             self.backend = _RK4Backend(dt)
         else:
             raise ValueError(f"unknown method {method!r}")
+        # kinks of the scheduled inputs: adaptive integrator calls stop there (a restart on the kink
+        # instead of CVODES's order and step cuts across it).  Fixed-length calls integrate through
+        # them (a call cut short at a kink would waste the rest of its length).
+        # Only isolated kinks: a restart costs about as much as 0.1-0.3 s of steady integration, and an
+        # optimised schedule's dense knots (every 20 ms at N = 200) are small kinks each (measured: a
+        # replay stopping at all 202 took 1.5 s instead of 0.13 s).
+        kinks = getattr(drive, "time_events", None)
+        use = kinks is not None and self.adaptive and "p_cmd" not in self.held
+        tk = np.array(sorted(kinks()) if use else [], float)
+        gaps = np.diff(np.concatenate([[0.0], tk, [np.inf]]))
+        self._kinks = tk[(gaps[:-1] >= _KINK_SPACING) & (gaps[1:] >= _KINK_SPACING)]
+        self.compiled = compiled
+        self._runs = 0
+        self._compile_now = compiled is True
         self._modes: dict[tuple[int, ...], _Mode] = {}
         self._uh = np.array([self.chain.inputs[n] for n in self.held], dtype=float)
+
+    def _energy_scale(self) -> float:
+        """Energy scale of the start-up, J: the initial kinetic energy (at least 1 J).
+
+        The integrated energies carry the absolute tolerance ``atol`` times this;
+        the energy balance is relative to the engine work, which is of this order
+        or larger.
+        """
+        x = self.chain.x0()[: self.nd]
+        return max(1.0, float(self.chain.kinetic_energy(x)))
 
     # -- modes -----------------------------------------------------------------
 
@@ -490,6 +564,8 @@ class Simulator:
         t_end = float(self.drive.scenario.simulation.t_end if t_end is None else t_end)
         if not t_end > 0:
             raise ValueError(f"t_end must be positive, got {t_end}")
+        self._compile_now = self.compiled is True or (self.compiled is None and self._runs >= 1)
+        self._runs += 1
         h = self.h
         self._uh = np.array([self.chain.inputs[n] for n in self.held], dtype=float)
         if u_held:
@@ -530,6 +606,10 @@ class Simulator:
                     cur = _Segment(tuple(modes))
                     cur.add(np.array([t]), x[:, None], q[:, None], self._uh)
             t_stop = min(t_end, next_sample) if controller is not None else t_end
+            if self._kinks.size:
+                i_k = int(np.searchsorted(self._kinks, t + 1e-12 * max(1.0, t), side="right"))
+                if i_k < self._kinks.size:
+                    t_stop = min(t_stop, float(self._kinks[i_k]))
             m = self.mode(modes)
             k = int(math.floor(t / h + 1e-9))
             off_grid = t > k * h + 1e-12 * max(1.0, t)
@@ -663,7 +743,9 @@ class Simulator:
         y = {k: Y[i] for i, k in enumerate(keys)}
         energy = {k: Q[i] for i, k in enumerate(self.chain.energy_keys)}
         modes = np.concatenate(Ms, axis=0) if Ms else np.zeros((len(T), 0), int)
-        stats = {"method": self.backend.name, "n_samples": int(len(T))}
+        stats = {"method": self.backend.name, "n_samples": int(len(T)),
+                 "compiled_outputs": self._compile_now and any(
+                     C is not None for m in self._modes.values() for C in m._compiled_maps.values())}
         if self.held:
             Uall = np.concatenate(Us, axis=1)
             stats["held_inputs"] = {n: Uall[i] for i, n in enumerate(self.held)}

@@ -77,3 +77,13 @@ class ChainDrive:
 def chain_drive():
     """Factory: ``chain_drive(chain, t_end=..., output_step=...)``."""
     return ChainDrive
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _compiled_cache(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """Compiled functions (:mod:`dmu_control.compiled`) go to a per-session directory, not ``~/.cache``
+    (CLI subprocesses inherit it)."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("DMU_CONTROL_CACHE", str(tmp_path_factory.mktemp("compiled")))
+    yield
+    mp.undo()

@@ -1,0 +1,112 @@
+"""Compiled evaluation of CasADi functions: generated C, the system C compiler, a disk cache.
+
+CasADi's virtual machine evaluates an expression graph at about 2 ns per
+instruction; the same graph as compiled C runs several times faster.  For
+functions evaluated on thousands of samples per simulation (the outputs and
+event functions of a mode) that is most of the post-processing time, so a
+:class:`~dmu_control.simulate.Simulator` that is run repeatedly compiles them,
+as Modelica tools and Simscape's accelerator mode compile a model.
+
+The compiled library is cached under ``$DMU_CONTROL_CACHE`` (default
+``$XDG_CACHE_HOME/dmu-control`` or ``~/.cache/dmu-control``), keyed by a hash
+of the generated source, the CasADi version, the platform and the compiler
+command, so an identical function is compiled once per machine.  Without a
+working compiler (``$CC``, default ``cc``), or with ``DMU_CONTROL_COMPILE=0``,
+:func:`compile_function` returns ``None`` and callers keep CasADi's own
+evaluation: compiling is an optimisation, never a requirement.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import platform
+import shlex
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+log = logging.getLogger(__name__)
+
+#: Flags: no fast-math and no FMA contraction, so the compiled code rounds as CasADi's VM does.
+CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off")
+
+_loaded: dict[str, ca.Function] = {}
+_failed: set[str] = set()
+
+
+def enabled() -> bool:
+    """Whether compiling is allowed (``DMU_CONTROL_COMPILE`` not set to 0/false/no/off)."""
+    return os.environ.get("DMU_CONTROL_COMPILE", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def cache_dir() -> Path:
+    """The directory of compiled libraries (created on demand)."""
+    env = os.environ.get("DMU_CONTROL_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "dmu-control"
+
+
+def _compiler() -> list[str] | None:
+    cmd = shlex.split(os.environ.get("CC", "cc"))
+    if not cmd or shutil.which(cmd[0]) is None:
+        return None
+    return cmd
+
+
+def compile_function(F: ca.Function) -> ca.Function | None:
+    """``F`` as a compiled external function, or ``None`` where that is not possible.
+
+    Parameters
+    ----------
+    F : casadi.Function
+        A function that CasADi can generate C code for (SX or MX without
+        external calls).
+
+    Returns
+    -------
+    casadi.Function or None
+        A function with the same name, inputs and outputs, evaluating compiled
+        code; ``None`` when compiling is disabled, no compiler is found or the
+        compiler fails (logged at debug level once per source).
+    """
+    if not enabled():
+        return None
+    cc = _compiler()
+    if cc is None:
+        return None
+    cg = ca.CodeGenerator(f"{F.name()}.c", {"with_header": False})
+    cg.add(F)
+    src = cg.dump()
+    key = hashlib.sha256("\0".join([src, ca.__version__, platform.machine(), platform.system(),
+                                    " ".join(cc), " ".join(CFLAGS)]).encode()).hexdigest()[:24]
+    if key in _loaded:
+        return _loaded[key]
+    if key in _failed:
+        return None
+    lib = cache_dir() / f"{F.name()}_{key}.so"
+    try:
+        if not lib.exists():
+            lib.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+                c_file = Path(tmp) / f"{F.name()}.c"
+                c_file.write_text(src)
+                out = Path(tmp) / lib.name
+                proc = subprocess.run([*cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"],
+                                      capture_output=True, text=True, timeout=120)
+                if proc.returncode != 0:
+                    raise OSError(proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "compiler failed")
+                os.replace(out, lib)  # atomic: a concurrent process sees no half-written library
+        G = ca.external(F.name(), str(lib))
+    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
+        log.debug("compiling %s failed (%s); CasADi's VM evaluates it", F.name(), exc)
+        _failed.add(key)
+        return None
+    _loaded[key] = G
+    return G
