@@ -7,6 +7,7 @@ from the model, and the acceleration step at lock-up.
 from __future__ import annotations
 
 import functools
+import shutil
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from conftest import REQUIRED, SHIPPED, shipped
 from dmu_control.chain import STUCK
 from dmu_control.metrics import compute_metrics, energy_balance
 from dmu_control.powertrain import VARIANTS, build_drive
+from dmu_control.schedule import PressureSchedule
 from dmu_control.simulate import Simulator
 from dmu_control.units import RPM
 
@@ -216,6 +218,39 @@ def test_simulator_is_reusable_and_deterministic():
     r0, _ = run("paper_dmmu", "lamellar")
     k = np.searchsorted(r0.t, 2.5)
     np.testing.assert_allclose(r1.x[:, :k], r0.x[:, :k], rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("variant", ["lamellar", "flexible"])
+def test_compiled_outputs_equal_the_vm_bit_for_bit(variant, monkeypatch):
+    """From the second run on the output and event maps are compiled C: the result must not change."""
+    d = build_drive(shipped("railcar_laden"), variant)
+    sim = Simulator(d)
+    r1, r2 = sim.run(5.0), sim.run(5.0)
+    assert r1.stats["compiled_outputs"] is False
+    if shutil.which("cc"):
+        assert r2.stats["compiled_outputs"] is True
+    for k in r1.y:
+        np.testing.assert_array_equal(r1.y[k], r2.y[k])
+    assert r1.events == r2.events
+    # never compiled, and without a compiler: the same numbers
+    assert Simulator(d, compiled=False).run(5.0).stats["compiled_outputs"] is False
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    r3 = Simulator(d, compiled=True).run(5.0)
+    assert r3.stats["compiled_outputs"] is False
+    np.testing.assert_array_equal(r3.y["jerk"], r1.y["jerk"])
+
+
+def test_integrator_calls_stop_at_isolated_schedule_kinks_only():
+    sc = shipped("railcar_laden")
+    dead = sc.hydraulics.dead_time
+    ramp = PressureSchedule((0.0, 0.2, 5.0), (1e5, 1.5e5, 1e6))
+    sim = Simulator(build_drive(sc, "lamellar", schedule=ramp))
+    np.testing.assert_allclose(sim._kinks, [0.2 + dead, 5.0 + dead])
+    assert Simulator(build_drive(sc, "lamellar", schedule=ramp), adaptive=False)._kinks.size == 0
+    # an optimised schedule's dense knots (every 20 ms) are integrated through, its isolated end is not
+    t = np.r_[np.linspace(0.0, 3.0, 151), 4.0]
+    dense = PressureSchedule(tuple(t), tuple(1e5 + 3e5 * t))
+    np.testing.assert_allclose(Simulator(build_drive(sc, "lamellar", schedule=dense))._kinks, [4.0 + dead])
 
 
 def test_railcar_launch_is_plausible():
