@@ -254,8 +254,6 @@ class _Layout:
     i_om: int
     i_aux: int
     i_pc: int
-    i_E: int
-    i_J: int
     names: list[str]
     scale: np.ndarray
 
@@ -278,7 +276,7 @@ def _layout(drive: Drive) -> _Layout:
     names = [f"phi_rel:{ch.inertias[ch.cluster_ref[c]].name}" for c in rel]
     names += [f"omega:{ch.inertias[ch.cluster_ref[c]].name}" for c in range(nc)]
     names += [f"z:{a.name}" for a in ch.aux]
-    names += ["p_cmd", "E_slip", "J_jerk"]
+    names += ["p_cmd"]
     scale = []
     for n in names:
         if n.startswith("phi_rel"):
@@ -287,15 +285,16 @@ def _layout(drive: Drive) -> _Layout:
             scale.append(10.0)
         elif n in ("z:p_clutch", "p_cmd"):
             scale.append(BAR)
-        elif n == "E_slip":
-            scale.append(100 * _KJ)
         else:
             scale.append(1.0)
     i_om = len(rel)
     i_aux = len(rel) + nc
     i_pc = i_aux + na
-    return _Layout(nc, ref, rel, na, len(names), i_om, i_aux, i_pc, i_pc + 1, i_pc + 2, names, np.array(scale))
+    return _Layout(nc, ref, rel, na, len(names), i_om, i_aux, i_pc, names, np.array(scale))
 
+
+#: Scale of the slip-energy variables, J.
+E_SC = 100 * _KJ
 
 #: Rows of the model's output vector.
 _OUT = ("slip", "slip_dot", "w_engine", "v", "F_traction", "adhesion", "lam", "cap", "a", "jerk", "P_slip", "Mc",
@@ -334,6 +333,7 @@ def _engagement_rows(P: PressureOCP, T: Any) -> list[tuple[Any, Any, Any, Any]]:
     return [(T, 0.0, P.t_max, "engagement time <= T_max")]
 
 
+
 def _objective(P: PressureOCP, w: tuple[Any, Any, Any], Jjerk: Any, Eslip: Any, T: Any, reg: Any) -> Any:
     """Weighted cost (``objective="time"``: T only, to diagnose infeasible designs), plus the rate regularisation."""
     wj, we, wt = w
@@ -343,7 +343,10 @@ def _objective(P: PressureOCP, w: tuple[Any, Any, Any], Jjerk: Any, Eslip: Any, 
 
 def _model(drive: Drive, L: _Layout, modes: Sequence[int],
            mu_piece: int | None = None) -> tuple[ca.Function, ca.Function]:
-    """``f(s, u) -> s_dot`` and ``out(s, u) -> _OUT`` in the given clutch modes (SX).
+    """``f(s, u) -> (s_dot, q)`` and ``out(s, u) -> _OUT`` in the given clutch modes (SX).
+
+    ``q = (slip power, jerk^2)``: the integrands of the slip energy and of the
+    jerk cost, integrated by the collocation's quadrature rule (not as states).
 
     ``mu_piece``: the launch clutch slides on this linear piece of its mu
     table (the sub-phase's), continued beyond the breakpoints.
@@ -365,28 +368,31 @@ def _model(drive: Drive, L: _Layout, modes: Sequence[int],
     clutch = next(c for c in ch.clutches if c.name == "clutch")
     e_slip = xd[nd + ch.energy_keys.index("D:clutch")]
     sdot = [om[c] - om[L.ref] for c in L.rel] + [xd[L.nc + c] for c in range(L.nc)]
-    sdot += [xd[2 * L.nc + i] for i in range(L.na)] + [u, e_slip]
+    sdot += [xd[2 * L.nc + i] for i in range(L.na)] + [u]
     a = outs["a"]
-    sdot_noj = ca.vertcat(*sdot, 0.0)
-    jerk = ca.jtimes(a, s, sdot_noj) + ca.jacobian(a, u) * 0.0  # a never depends on u directly here
+    jerk = ca.jtimes(a, s, ca.vertcat(*sdot))  # a never depends on u directly here
     if ca.depends_on(a, u):  # pragma: no cover - only without a pressure state
         raise ModelError("unexpected direct feed-through of the rate control")
-    sdot_full = ca.vertcat(*sdot, jerk**2)
     stuck = modes[[c.name for c in ch.clutches].index("clutch")] == STUCK
     lam = ev["lam"]["clutch"] if stuck else 0.0 * s[0]
     v = outs["v"]
     out = ca.vertcat(outs["slip"], ev["alpha"][clutch.a] - ev["alpha"][clutch.b], om[L.ref], v,
                      outs["F_traction"], adhesion_limit(drive.scenario.vehicle, v), lam, ev["cap"]["clutch"], a,
                      jerk, outs["P_slip"], outs["Mc"], outs["p"], outs["p_cmd"])
-    return ca.Function("f", [s, u], [sdot_full]), ca.Function("out", [s, u], [out])
+    return (ca.Function("f", [s, u], [ca.vertcat(*sdot), ca.vertcat(e_slip, jerk**2)]),
+            ca.Function("out", [s, u], [out]))
 
 
 def _collocation(f: ca.Function, nz: int, d: int) -> ca.Function:
     """Radau IIA collocation of one interval (degree ``d``, L-stable: the stiff
     engine-drum mode of the coupling does not force tiny steps).
 
-    ``G(z0, zc, u, h) -> (residuals (nz*d), z_end)`` with the collocation
-    states ``zc`` stacked point by point.
+    ``G(z0, zc, u, h) -> (residuals (nz*d), z_end, q_int)`` with the collocation
+    states ``zc`` stacked point by point; ``q_int = h sum_j b_j q(z_j)`` are the
+    integrals of the model's quadrature integrands by the method's own weights
+    (``b_j``: the integral of the Lagrange basis over the collocation points),
+    the same values as collocated quadrature states would have, without their
+    variables and equations in the NLP.
     """
     tau = [0.0, *ca.collocation_points(d, "radau")]
     C = np.zeros((d + 1, d + 1))
@@ -400,17 +406,28 @@ def _collocation(f: ca.Function, nz: int, d: int) -> ca.Function:
         dp = np.polyder(p)
         for r in range(d + 1):
             C[j, r] = dp(tau[r])
+    B = np.zeros(d)  # quadrature weights: integrals of the Lagrange basis on the collocation points
+    for j in range(1, d + 1):
+        p = np.poly1d([1.0])
+        for r in range(1, d + 1):
+            if r != j:
+                p *= np.poly1d([1.0, -tau[r]]) / (tau[j] - tau[r])
+        P_int = np.polyint(p)
+        B[j - 1] = P_int(1.0) - P_int(0.0)
     z0, zc, u, h = ca.SX.sym("z0", nz), ca.SX.sym("zc", nz * d), ca.SX.sym("u"), ca.SX.sym("h")
     Z = [z0] + [zc[j * nz:(j + 1) * nz] for j in range(d)]
     res = []
     zend = D[0] * z0
+    qint = 0.0
     for j in range(1, d + 1):
         zp = C[0, j] * Z[0]
         for r in range(1, d + 1):
             zp = zp + C[r, j] * Z[r]
-        res.append(h * f(Z[j], u) - zp)
+        fj, qj = f(Z[j], u)
+        res.append(h * fj - zp)
         zend = zend + D[j] * Z[j]
-    return ca.Function("G", [z0, zc, u, h], [ca.vertcat(*res), zend])
+        qint = qint + h * B[j - 1] * qj
+    return ca.Function("G", [z0, zc, u, h], [ca.vertcat(*res), zend, qint])
 
 
 RADAU_TAU = {d: [0.0, *ca.collocation_points(d, "radau")] for d in (1, 2, 3, 4, 5)}
@@ -423,9 +440,10 @@ class _StageNLP:
     whose constraints are, per stage, the gap ``x_{k+1} - F(x_k, u_k)``
     followed by that stage's path constraints.  The block NLP of
     :class:`PressureOCP` couples every stage through the free sub-phase
-    durations; here they are states copied from stage to stage
-    (``T_{k+1} = T_k``), the collocation points are stage controls, and the
-    collocation residuals are path equalities.  Stage ``k < N`` is slip
+    durations and the slip-energy limit; here the durations are states copied
+    from stage to stage (``T_{k+1} = T_k``), the slip energy a state summing the
+    intervals' integrals (``E_{k+1} = E_k + q_k``), the collocation points are
+    stage controls, and the collocation residuals are path equalities.  Stage ``k < N`` is slip
     interval ``k``, stage ``N + j`` settle interval ``j``.  The equations are
     the OCP's (:func:`_collocation` of the same :func:`_model` functions);
     only the order differs.  ``to_block`` / ``from_block`` map decision
@@ -439,7 +457,7 @@ class _StageNLP:
         K = N + N2  # intervals; stages 0..K
         sc_z = np.asarray(L.scale, float)
         sc_c = np.tile(sc_z, d)
-        nx = nz + nph
+        nx = nz + nph + 1  # node state, the durations' copies, the slip energy so far (/ E_SC)
         nu = [nz * d + (1 if k < N else 0) for k in range(K)] + [0]
         X = [ca.MX.sym(f"x{k}", nx) for k in range(K + 1)]
         U = [ca.MX.sym(f"u{k}", nu[k]) for k in range(K)]
@@ -465,9 +483,13 @@ class _StageNLP:
             return X[k][:nz] * sc_z
 
         def Tph(k: int) -> Any:
-            return X[k][nz:]
+            return X[k][nz:nz + nph]
+
+        def E(k: int) -> Any:
+            return X[k][nz + nph]
 
         J: Any = 0.0  # the rate regularisation, stage by stage
+        Jjerk: Any = 0.0
         slip_lo, slip_hi, slip_tags = P._slip_lo, P._slip_hi, P._slip_tags
         h2 = P.T2 / N2
         path: list[list[tuple[Any, Any, Any, str]]] = [[] for _ in range(K + 1)]
@@ -478,13 +500,17 @@ class _StageNLP:
                 i = int(phase_of[k])
                 h = Tph(k)[i] / P.n_ph[i]
                 uk = U[k][nz * d] * P.rate
-                res, end = P._G1s[i](Z(k), Ck, uk, h)
+                res, end, q = P._G1s[i](Z(k), Ck, uk, h)
                 J = J + _REG * h * U[k][nz * d] ** 2
+                e_next = E(k) + q[0] / E_SC
             else:
                 uk = P.rate
-                res, end = P._G2(Z(k), Ck, uk, h2)
+                res, end, q = P._G2(Z(k), Ck, uk, h2)
+                e_next = E(k)
+            Jjerk = Jjerk + q[1]
             # the gap first, in the form x_{k+1} - F(x_k, u_k) fatrop's structure check requires
-            add(k, ca.vertcat(X[k + 1][:nz] - end / sc_z, X[k + 1][nz:] - Tph(k)), 0.0, 0.0, "dynamics", gap=True)
+            add(k, ca.vertcat(X[k + 1][:nz] - end / sc_z, X[k + 1][nz:nz + nph] - Tph(k), X[k + 1][nz + nph] - e_next),
+                0.0, 0.0, "dynamics", gap=True)
             path[k].append((res / sc_c, 0.0, 0.0, "dynamics"))
             # node k+1's constraints belong to stage k+1 (they depend on its state only; the outputs
             # used there do not depend on the rate control)
@@ -499,9 +525,7 @@ class _StageNLP:
                 add(k, expr, lo, hi, tag)
         for expr, lo, hi, tag in path[K]:
             add(K, expr, lo, hi, tag)
-        Jjerk = X[K][L.i_J] * sc_z[L.i_J]
-        Eslip = X[N][L.i_E] * sc_z[L.i_E]
-        f = _objective(P, (wj, we, wt), Jjerk, Eslip, ca.sum1(Tph(0)), J)
+        f = _objective(P, (wj, we, wt), Jjerk, E(N) * E_SC, ca.sum1(Tph(0)), J)
         w = ca.vertcat(*[v for k in range(K) for v in (X[k], U[k])], X[K])
         self.nlp = {"x": w, "f": f, "g": ca.vertcat(*g), "p": ca.vertcat(wj, we, wt)}
         self.lbg, self.ubg, self.g_tags = np.concatenate(lbg), np.concatenate(ubg), tags
@@ -519,6 +543,7 @@ class _StageNLP:
                 idx.append(bpos("Z1", j, k) if k <= N else bpos("Z2", j, k - N - 1))
             for i in range(nph):
                 idx.append(bpos("T", i, 0))
+            idx.append(bpos("E", 0, min(k, N)))  # settle stages copy the slip phase's energy
             if k < K:
                 for j in range(nz * d):
                     idx.append(bpos("C1", j, k) if k < N else bpos("C2", j, k - N))
@@ -667,7 +692,7 @@ class PressureOCP:
 
         N, N2, nz = self.N, self.N2, L.nz
         blocks = [("T", nph, 1), ("Z1", nz, N + 1), ("C1", nz * d, N), ("U", 1, N), ("Z2", nz, N2),
-                  ("C2", nz * d, N2)]
+                  ("C2", nz * d, N2), ("E", 1, N + 1)]
         self._blocks: dict[str, tuple[int, int, int]] = {}
         off = 0
         for name, r_, c_ in blocks:
@@ -698,20 +723,22 @@ class PressureOCP:
         U = Us * self.rate
         Z2 = blk("Z2") * ca.repmat(sc_z, 1, N2)
         C2 = blk("C2") * ca.repmat(sc_c, 1, N2)
+        E1 = blk("E") * E_SC
         h2 = self.T2 / N2
         Z2f = ca.horzcat(Z1[:, N], Z2)
         u2 = ca.DM.ones(1, N2) * self.rate  # after lock-up the command rises at the rate limit
-        r1s, e1s, Y1s = [], [], []
+        r1s, e1s, q1s, Y1s = [], [], [], []
         k0 = 0
         for G1, (_f, out1), n_i in zip(G1s, models1, self.n_ph):
             sl = slice(k0, k0 + n_i)
-            rk, ek = G1.map(n_i)(Z1[:, sl], C1[:, sl], U[:, sl], h1row[:, sl])
+            rk, ek, qk = G1.map(n_i)(Z1[:, sl], C1[:, sl], U[:, sl], h1row[:, sl])
             r1s.append(rk)
             e1s.append(ek)
+            q1s.append(qk)
             Y1s.append(out1.map(n_i)(Z1[:, k0 + 1:k0 + n_i + 1], U[:, sl]))
             k0 += n_i
-        r1, e1 = ca.horzcat(*r1s), ca.horzcat(*e1s)
-        r2, e2 = G2.map(N2)(Z2f[:, :N2], C2, u2, h2)
+        r1, e1, q1 = ca.horzcat(*r1s), ca.horzcat(*e1s), ca.horzcat(*q1s)
+        r2, e2, q2 = G2.map(N2)(Z2f[:, :N2], C2, u2, h2)
         inv_c = 1.0 / sc_c
         gap1 = ca.vertcat(r1 * ca.repmat(inv_c, 1, N), (e1 - Z1[:, 1:]) * ca.repmat(1.0 / sc_z, 1, N))
         gap2 = ca.vertcat(r2 * ca.repmat(inv_c, 1, N2), (e2 - Z2f[:, 1:]) * ca.repmat(1.0 / sc_z, 1, N2))
@@ -730,14 +757,17 @@ class PressureOCP:
 
         add(gap1, 0.0, 0.0, "dynamics")
         add(gap2, 0.0, 0.0, "dynamics")
+        # the slip energy so far at the nodes: interval by interval (a sum in one constraint row, dense,
+        # made CasADi's derivative generation quadratic in N: 15 s instead of 1.9 s to build N = 200)
+        add((E1[:, 1:] - E1[:, :-1] - q1[0, :]) / E_SC, 0.0, 0.0, "dynamics")
+        Eslip = E1[0, N]
+        Jjerk = ca.sum2(q1[1, :]) + ca.sum2(q2[1, :])  # integral of jerk^2 over both phases
         for row in (_slip_node_rows(self, Y1, self._slip_lo, self._slip_hi, self._slip_tags) + _lockup_rows(yT)
                     + _settle_node_rows(self, Y2) + _engagement_rows(self, T)):
             add(*row)
         self.g_tags = tags
         self.lbg = np.concatenate(lbg)
         self.ubg = np.concatenate(ubg)
-        Jjerk = Z2f[L.i_J, -1]
-        Eslip = Z1[L.i_E, N]
         reg = _REG * ca.sum2(h1row * Us**2)
         J = _objective(self, (wj, we, wt), Jjerk, Eslip, T, reg)
         self._terms = ca.Function("terms", [w], [Jjerk, Eslip, T, reg])
@@ -750,12 +780,14 @@ class PressureOCP:
         lz = np.full((nz, N + 1), -np.inf)
         uz = np.full((nz, N + 1), np.inf)
         lz[L.i_pc, :], uz[L.i_pc, :] = cl.kiss_pressure / BAR, cl.max_pressure / BAR
-        lz[L.i_E, :], uz[L.i_E, :] = 0.0, self.e_max / L.scale[L.i_E]
         lz[:, 0], uz[:, 0] = z0, z0
         oZ = self._blocks["Z1"][0]
         lbx[oZ:oZ + nz * (N + 1)], ubx[oZ:oZ + nz * (N + 1)] = lz.ravel(order="F"), uz.ravel(order="F")
         oU = self._blocks["U"][0]
         lbx[oU:oU + N], ubx[oU:oU + N] = -1.0, 1.0
+        oE = self._blocks["E"][0]
+        lbx[oE:oE + N + 1], ubx[oE:oE + N + 1] = 0.0, self.e_max / E_SC
+        lbx[oE], ubx[oE] = 0.0, 0.0
         self.lbx, self.ubx = lbx, ubx
         self._Y = ca.Function("Y", [w], [Y1, Y2, yT, self.out2(Z1[:, N], self.rate)])
         self._nlp = nlp
@@ -898,7 +930,8 @@ class PressureOCP:
         sc = self.L.scale[:, None]
         Tph = self._get(w, "T")[:, 0]
         return {"T": float(np.sum(Tph)), "T_phases": Tph, "t1": self.node_times(Tph), "Z1": self._get(w, "Z1") * sc,
-                "U": self._get(w, "U")[0] * self.rate, "Z2": self._get(w, "Z2") * sc}
+                "U": self._get(w, "U")[0] * self.rate, "Z2": self._get(w, "Z2") * sc,
+                "E": self._get(w, "E")[0] * E_SC}
 
     def pack(self, parts: dict[str, np.ndarray]) -> np.ndarray:
         """Decision vector from scaled blocks (inverse of :meth:`_get`)."""
@@ -913,8 +946,6 @@ class PressureOCP:
         t = res.t
         keep = np.concatenate([[True], np.diff(t) > 0])
         t, X = t[keep], res.x[:, keep]
-        j2 = res.y["jerk"][keep] ** 2
-        cum = np.concatenate([[0.0], np.cumsum(0.5 * (j2[1:] + j2[:-1]) * np.diff(t))])
 
         def states(tq: np.ndarray) -> np.ndarray:
             Z = np.zeros((L.nz, len(tq)))
@@ -924,8 +955,6 @@ class PressureOCP:
             Z[L.i_om:L.i_om + L.nc] = Xi[L.nc:2 * L.nc]
             Z[L.i_aux:L.i_aux + L.na] = Xi[2 * L.nc:2 * L.nc + L.na]
             Z[L.i_pc] = np.interp(tq, t, res.y["p_cmd"][keep])
-            Z[L.i_E] = np.interp(tq, t, res.energy["D:clutch"][keep])
-            Z[L.i_J] = np.interp(tq, t, cum)
             return Z / L.scale[:, None]
 
         tau = np.array(RADAU_TAU[d][1:])
@@ -949,7 +978,8 @@ class PressureOCP:
         t2 = T + np.linspace(0.0, self.T2, N2 + 1)
         Z2 = states(t2[1:])
         C2 = np.vstack([states(t2[:-1] + tj * h2) for tj in tau])
-        w = self.pack({"T": Tph[:, None], "Z1": Z1, "C1": C1, "U": U[None, :], "Z2": Z2, "C2": C2})
+        E = np.interp(t1, t, res.energy["D:clutch"][keep])[None, :] / E_SC
+        w = self.pack({"T": Tph[:, None], "Z1": Z1, "C1": C1, "U": U[None, :], "Z2": Z2, "C2": C2, "E": E})
         return np.clip(w, self.lbx, self.ubx)
 
     def initial_guess(self) -> np.ndarray:
@@ -1040,8 +1070,8 @@ class PressureOCP:
         for i, k in enumerate(_OUT):
             out[k] = np.concatenate([Y1[i], Y2[i]])
         out["a_before_lockup"] = np.array([float(np.array(yT).ravel()[_OUT.index("a")])])
-        out["E_slip"] = np.concatenate([d["Z1"][self.L.i_E], d["Z2"][self.L.i_E, :1].repeat(0),
-                                        np.full(self.N2 + 1, d["Z1"][self.L.i_E, -1])])
+        E = d["E"]
+        out["E_slip"] = np.concatenate([E, np.full(self.N2 + 1, E[-1])])
         return out
 
     def predicted_metrics(self, w: np.ndarray) -> dict[str, Any]:
@@ -1049,10 +1079,9 @@ class PressureOCP:
         tr = self.trajectory(w)
         d = self.unpack(w)
         T = d["T"]
-        Jj = float(d["Z2"][self.L.i_J, -1])
+        Jj, E = (float(v) for v in self._terms(w)[:2])
         cl = self.sc.clutch
         assert cl is not None
-        E = float(d["Z1"][self.L.i_E, -1])
         a2 = tr["a"][self.N + 1]
         util = float(np.max(np.abs(tr["F_traction"]) / tr["adhesion"]))
         return {
@@ -1081,7 +1110,7 @@ class PressureOCP:
         Zl = self._get(lx, "Z1")[:, 1:]
         if np.any(np.abs(Zl[self.L.i_pc]) > tol):
             out.append("kiss pressure <= p <= p_max")
-        if np.any(np.abs(Zl[self.L.i_E]) > tol):
+        if np.any(np.abs(self._get(lx, "E")[0, 1:]) > tol):
             out.append("slip energy <= limit")
         return out
 

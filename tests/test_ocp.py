@@ -115,7 +115,7 @@ def test_warm_start_after_a_mass_change(laden):
     # stays in the basin of the previous optimum, which need not be the cold start's
     assert warm["f"] == pytest.approx(cold2["f"], rel=0.15)
     # same basin, more mass to bring to engine speed: more slip energy (physics, not only numerics)
-    e = [P.unpack(cold["w"])["Z1"][P.L.i_E, -1], P2.unpack(warm["w"])["Z1"][P2.L.i_E, -1]]
+    e = [float(P._terms(cold["w"])[1]), float(P2._terms(warm["w"])[1])]
     assert e[1] > e[0]
 
 
