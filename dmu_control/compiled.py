@@ -107,6 +107,8 @@ def compile_function(F: ca.Function) -> ca.Function | None:
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
         log.debug("compiling %s failed (%s); CasADi's VM evaluates it", F.name(), exc)
         _failed.add(key)
+        if isinstance(exc, RuntimeError):  # a cached library that does not load: not kept for the next run
+            lib.unlink(missing_ok=True)
         return None
     _loaded[key] = G
     return G

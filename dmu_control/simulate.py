@@ -450,11 +450,13 @@ class Simulator:
         # Only isolated kinks: a restart costs about as much as 0.1-0.3 s of steady integration, and an
         # optimised schedule's dense knots (every 20 ms at N = 200) are small kinks each (measured: a
         # replay stopping at all 202 took 1.5 s instead of 0.13 s).
+        # Only kinks on the output grid: a stop between samples would add a sample that is no event.
         kinks = getattr(drive, "time_events", None)
         use = kinks is not None and self.adaptive and "p_cmd" not in self.held
         tk = np.array(sorted(kinks()) if use else [], float)
         gaps = np.diff(np.concatenate([[0.0], tk, [np.inf]]))
-        self._kinks = tk[(gaps[:-1] >= _KINK_SPACING) & (gaps[1:] >= _KINK_SPACING)]
+        on_grid = np.abs(tk / self.h - np.round(tk / self.h)) <= 1e-9 * np.maximum(1.0, tk / self.h)
+        self._kinks = tk[(gaps[:-1] >= _KINK_SPACING) & (gaps[1:] >= _KINK_SPACING) & on_grid]
         self.compiled = compiled
         self._runs = 0
         self._compile_now = compiled is True

@@ -64,3 +64,21 @@ def test_cache_dir_follows_the_environment(tmp_path, monkeypatch):
     monkeypatch.delenv("DMU_CONTROL_CACHE")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "x"))
     assert compiled.cache_dir() == tmp_path / "x" / "dmu-control"
+
+
+@needs_cc
+def test_a_broken_cached_library_is_replaced(tmp_path, monkeypatch):
+    F = _function("f_broken")
+    monkeypatch.setenv("DMU_CONTROL_CACHE", str(tmp_path / "a"))
+    assert compiled.compile_function(F) is not None
+    (good,) = (tmp_path / "a").glob("*.so")
+    # the same library name in another cache, broken (say, copied from another machine)
+    monkeypatch.setenv("DMU_CONTROL_CACHE", str(tmp_path / "b"))
+    (tmp_path / "b").mkdir()
+    lib = tmp_path / "b" / good.name
+    lib.write_bytes(b"not a shared object")
+    compiled._loaded.clear()
+    assert compiled.compile_function(F) is None  # falls back to the VM this time ...
+    assert not lib.exists()  # ... and the next process compiles it afresh
+    compiled._failed.clear()
+    assert compiled.compile_function(F) is not None and lib.exists()
