@@ -333,7 +333,6 @@ def _engagement_rows(P: PressureOCP, T: Any) -> list[tuple[Any, Any, Any, Any]]:
     return [(T, 0.0, P.t_max, "engagement time <= T_max")]
 
 
-
 def _objective(P: PressureOCP, w: tuple[Any, Any, Any], Jjerk: Any, Eslip: Any, T: Any, reg: Any) -> Any:
     """Weighted cost (``objective="time"``: T only, to diagnose infeasible designs), plus the rate regularisation."""
     wj, we, wt = w

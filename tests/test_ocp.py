@@ -232,3 +232,24 @@ def test_cli_optimize_with_fatrop(tmp_path):
                  "--quiet"]) == 0
     doc = json.loads((out / "schedule.json").read_text())
     assert doc["solver"] == "fatrop" and doc["status"] == "Solve_Succeeded" and doc["replay"]
+
+
+@pytest.mark.parametrize("d", [1, 2, 3, 4])
+def test_collocation_quadrature_is_the_radau_rule(d):
+    """The cost integrals use the collocation's own weights: exact for polynomials up to degree 2d - 2
+    (Radau), and a collocated quadrature state would give the same value."""
+    import casadi as ca
+
+    s, u = ca.SX.sym("s", 1), ca.SX.sym("u")
+    f = ca.Function("f", [s, u], [ca.vertcat(1.0 + 0 * s), ca.vertcat(s, s)])  # s = t, q = s
+    G = O._collocation(f, 1, d)
+    tau = np.array(O.RADAU_TAU[d][1:])
+    for m in range(2 * d - 1):
+        _res, _end, q = G(0.0, tau**m, 0.0, 1.0)
+        assert float(q[0]) == pytest.approx(1.0 / (m + 1), rel=1e-12)
+    # h scales the integral; the collocated dynamics ds/dt = 1 hold at these points (zero residuals)
+    res, end, q = G(0.0, 2.0 * tau, 0.0, 2.0)
+    np.testing.assert_allclose(np.array(res).ravel(), 0.0, atol=1e-12)
+    assert float(end) == pytest.approx(2.0)
+    if d >= 2:  # the integral of t over [0, 2] (degree 1: exact from d = 2 on)
+        assert float(q[0]) == pytest.approx(2.0, rel=1e-12)
