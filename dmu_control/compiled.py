@@ -99,7 +99,7 @@ def compile_function(F: ca.Function) -> ca.Function | None:
                 c_file.write_text(src)
                 out = Path(tmp) / lib.name
                 proc = subprocess.run([*cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"],
-                                      capture_output=True, text=True, timeout=120)
+                                      capture_output=True, text=True, timeout=120, check=False)
                 if proc.returncode != 0:
                     raise OSError(proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "compiler failed")
                 os.replace(out, lib)  # atomic: a concurrent process sees no half-written library

@@ -609,7 +609,7 @@ class Simulator:
                     cur.add(np.array([t]), x[:, None], q[:, None], self._uh)
             t_stop = min(t_end, next_sample) if controller is not None else t_end
             if self._kinks.size:
-                i_k = int(np.searchsorted(self._kinks, t + 1e-12 * max(1.0, t), side="right"))
+                i_k = np.searchsorted(self._kinks, t + 1e-12 * max(1.0, t), side="right")
                 if i_k < self._kinks.size:
                     t_stop = min(t_stop, float(self._kinks[i_k]))
             m = self.mode(modes)
