@@ -539,7 +539,10 @@ class _StageNLP:
 
         for k in range(K + 1):
             for j in range(nz):
-                idx.append(bpos("Z1", j, k) if k <= N else bpos("Z2", j, k - N - 1))
+                # node k: the start, else the last collocation point of the interval before
+                last = (d - 1) * nz + j
+                idx.append(bpos("Z0", j, 0) if k == 0 else bpos("C1", last, k - 1) if k <= N
+                           else bpos("C2", last, k - N - 1))
             for i in range(nph):
                 idx.append(bpos("T", i, 0))
             idx.append(bpos("E", 0, min(k, N)))  # settle stages copy the slip phase's energy
@@ -690,8 +693,11 @@ class PressureOCP:
         self._G1s, self._models1, self._G2 = G1s, models1, G2
 
         N, N2, nz = self.N, self.N2, L.nz
-        blocks = [("T", nph, 1), ("Z1", nz, N + 1), ("C1", nz * d, N), ("U", 1, N), ("Z2", nz, N2),
-                  ("C2", nz * d, N2), ("E", 1, N + 1)]
+        # Radau's last collocation point is the interval's end (tau = 1): the nodes after the start are
+        # the last collocation states, not variables of their own with copy equations
+        blocks = [("T", nph, 1), ("Z0", nz, 1), ("C1", nz * d, N), ("U", 1, N), ("C2", nz * d, N2),
+                  ("E", 1, N + 1)]
+        self._last = slice((d - 1) * nz, d * nz)
         self._blocks: dict[str, tuple[int, int, int]] = {}
         off = 0
         for name, r_, c_ in blocks:
@@ -716,31 +722,30 @@ class PressureOCP:
             k0 += n_i
         self._A = A
         h1row = ca.mtimes(Tph.T, ca.DM(A))  # 1 x N interval lengths
-        Z1 = blk("Z1") * ca.repmat(sc_z, 1, N + 1)
         C1 = blk("C1") * ca.repmat(sc_c, 1, N)
+        Z1 = ca.horzcat(blk("Z0") * sc_z, C1[self._last, :])
         Us = blk("U")
         U = Us * self.rate
-        Z2 = blk("Z2") * ca.repmat(sc_z, 1, N2)
         C2 = blk("C2") * ca.repmat(sc_c, 1, N2)
+        Z2 = C2[self._last, :]
         E1 = blk("E") * E_SC
         h2 = self.T2 / N2
         Z2f = ca.horzcat(Z1[:, N], Z2)
         u2 = ca.DM.ones(1, N2) * self.rate  # after lock-up the command rises at the rate limit
-        r1s, e1s, q1s, Y1s = [], [], [], []
+        r1s, q1s, Y1s = [], [], []
         k0 = 0
         for G1, (_f, out1), n_i in zip(G1s, models1, self.n_ph):
             sl = slice(k0, k0 + n_i)
-            rk, ek, qk = G1.map(n_i)(Z1[:, sl], C1[:, sl], U[:, sl], h1row[:, sl])
+            rk, _end, qk = G1.map(n_i)(Z1[:, sl], C1[:, sl], U[:, sl], h1row[:, sl])
             r1s.append(rk)
-            e1s.append(ek)
             q1s.append(qk)
             Y1s.append(out1.map(n_i)(Z1[:, k0 + 1:k0 + n_i + 1], U[:, sl]))
             k0 += n_i
-        r1, e1, q1 = ca.horzcat(*r1s), ca.horzcat(*e1s), ca.horzcat(*q1s)
-        r2, e2, q2 = G2.map(N2)(Z2f[:, :N2], C2, u2, h2)
+        r1, q1 = ca.horzcat(*r1s), ca.horzcat(*q1s)
+        r2, _end2, q2 = G2.map(N2)(Z2f[:, :N2], C2, u2, h2)
         inv_c = 1.0 / sc_c
-        gap1 = ca.vertcat(r1 * ca.repmat(inv_c, 1, N), (e1 - Z1[:, 1:]) * ca.repmat(1.0 / sc_z, 1, N))
-        gap2 = ca.vertcat(r2 * ca.repmat(inv_c, 1, N2), (e2 - Z2f[:, 1:]) * ca.repmat(1.0 / sc_z, 1, N2))
+        gap1 = r1 * ca.repmat(inv_c, 1, N)
+        gap2 = r2 * ca.repmat(inv_c, 1, N2)
         Y1 = ca.horzcat(*Y1s)
         Y2 = self.out2.map(N2)(Z2, u2)
         yT = models1[-1][1](Z1[:, N], U[N - 1])
@@ -776,12 +781,12 @@ class PressureOCP:
         oT = self._blocks["T"][0]
         lbx[oT:oT + nph], ubx[oT:oT + nph] = 1e-3 * self.t_max, self.t_max
         z0 = self._z_initial() / L.scale
-        lz = np.full((nz, N + 1), -np.inf)
-        uz = np.full((nz, N + 1), np.inf)
-        lz[L.i_pc, :], uz[L.i_pc, :] = cl.kiss_pressure / BAR, cl.max_pressure / BAR
-        lz[:, 0], uz[:, 0] = z0, z0
-        oZ = self._blocks["Z1"][0]
-        lbx[oZ:oZ + nz * (N + 1)], ubx[oZ:oZ + nz * (N + 1)] = lz.ravel(order="F"), uz.ravel(order="F")
+        oZ = self._blocks["Z0"][0]
+        lbx[oZ:oZ + nz], ubx[oZ:oZ + nz] = z0, z0
+        # the command within kiss pressure and p_max at the nodes (the last collocation points)
+        oC = self._blocks["C1"][0]
+        rows = oC + np.arange(N) * nz * d + (d - 1) * nz + L.i_pc
+        lbx[rows], ubx[rows] = cl.kiss_pressure / BAR, cl.max_pressure / BAR
         oU = self._blocks["U"][0]
         lbx[oU:oU + N], ubx[oU:oU + N] = -1.0, 1.0
         oE = self._blocks["E"][0]
@@ -928,8 +933,9 @@ class PressureOCP:
         """Physical values of a decision vector: ``T``, node states ``Z1``/``Z2``, ``U`` (Pa/s)."""
         sc = self.L.scale[:, None]
         Tph = self._get(w, "T")[:, 0]
-        return {"T": float(np.sum(Tph)), "T_phases": Tph, "t1": self.node_times(Tph), "Z1": self._get(w, "Z1") * sc,
-                "U": self._get(w, "U")[0] * self.rate, "Z2": self._get(w, "Z2") * sc,
+        Z1 = np.column_stack([self._get(w, "Z0"), self._get(w, "C1")[self._last]]) * sc
+        return {"T": float(np.sum(Tph)), "T_phases": Tph, "t1": self.node_times(Tph), "Z1": Z1,
+                "U": self._get(w, "U")[0] * self.rate, "Z2": self._get(w, "C2")[self._last] * sc,
                 "E": self._get(w, "E")[0] * E_SC}
 
     def pack(self, parts: dict[str, np.ndarray]) -> np.ndarray:
@@ -975,10 +981,9 @@ class PressureOCP:
         U = np.clip(np.diff(Z1[L.i_pc] * L.scale[L.i_pc]) / h1 / self.rate, -1.0, 1.0)
         h2 = self.T2 / N2
         t2 = T + np.linspace(0.0, self.T2, N2 + 1)
-        Z2 = states(t2[1:])
         C2 = np.vstack([states(t2[:-1] + tj * h2) for tj in tau])
         E = np.interp(t1, t, res.energy["D:clutch"][keep])[None, :] / E_SC
-        w = self.pack({"T": Tph[:, None], "Z1": Z1, "C1": C1, "U": U[None, :], "Z2": Z2, "C2": C2, "E": E})
+        w = self.pack({"T": Tph[:, None], "Z0": Z1[:, :1], "C1": C1, "U": U[None, :], "C2": C2, "E": E})
         return np.clip(w, self.lbx, self.ubx)
 
     def initial_guess(self) -> np.ndarray:
@@ -1106,7 +1111,7 @@ class PressureOCP:
         lx = sol["lam_x"]
         if np.any(np.abs(self._get(lx, "U")) > tol):
             out.append("|dp/dt| <= max_pressure_rate")
-        Zl = self._get(lx, "Z1")[:, 1:]
+        Zl = self._get(lx, "C1")[self._last]  # the nodes after the start
         if np.any(np.abs(Zl[self.L.i_pc]) > tol):
             out.append("kiss pressure <= p <= p_max")
         if np.any(np.abs(self._get(lx, "E")[0, 1:]) > tol):
