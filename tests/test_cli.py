@@ -103,6 +103,26 @@ def test_pressure_schedule_round_trips(tmp_path):
     assert np.all(cols["p_bar"][cols["t_s"] > 0.6] < cols["p_cmd_bar"][cols["t_s"] > 0.6])
 
 
+def test_validate_checks_a_sweep_file_and_every_point(capsys, tmp_path):
+    from dmu_control.scenario import SCENARIO_DIR
+
+    example = SCENARIO_DIR / "sweep_example.toml"
+    assert main(["validate", str(example)]) == 0
+    out = capsys.readouterr().out
+    assert "ok (sweep gear_mass_mu: 18 points" in out
+    assert main(["validate", str(example), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["n_points"] == 18 == len(d["points"]) and d["kinds"] == ["simulation", "modal"]
+    # a bad value in one point: one line naming the file, the point, the key and the reason; exit 2
+    bad = tmp_path / "bad.toml"
+    bad.write_text(example.read_text().replace('"56 t"', '"56 kg*m"'))
+    r = subprocess.run([sys.executable, "-m", "dmu_control", "validate", str(bad)], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stdout == ""
+    err = r.stderr.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert str(bad) in err and "point 6" in err and "vehicle.mass" in err and "wrong dimension" in err
+
+
 def test_validate_ok_and_json(capsys):
     assert main(["validate", "railcar_laden"]) == 0
     assert "ok" in capsys.readouterr().out
