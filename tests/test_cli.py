@@ -116,7 +116,7 @@ def test_validate_checks_a_sweep_file_and_every_point(capsys, tmp_path):
     # a bad value in one point: one line naming the file, the point, the key and the reason; exit 2
     bad = tmp_path / "bad.toml"
     bad.write_text(example.read_text().replace('"56 t"', '"56 kg*m"'))
-    r = subprocess.run([sys.executable, "-m", "dmu_control", "validate", str(bad)], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "dmu_control", "validate", str(bad)], capture_output=True, text=True, check=False)
     assert r.returncode == 2 and r.stdout == ""
     err = r.stderr.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err
