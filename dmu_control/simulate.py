@@ -413,9 +413,12 @@ class Simulator:
         Evaluate the output and event functions on the samples as compiled C
         (:mod:`dmu_control.compiled`; cached on disk, about 0.15 s per function
         the first time on a machine): ``None`` (default) from the second
-        :meth:`run` on, so a one-shot simulation never waits for the compiler;
-        ``True`` from the first; ``False`` never.  Without a C compiler the
-        VM evaluates them, with the same results.
+        :meth:`run` on for an ``adaptive`` simulator (one built to be run
+        repeatedly), never for ``adaptive=False`` ones (sweep samples, the
+        per-sample plants of a robustness study: each vehicle is new code, its
+        compile would cost more than it saves: measured +25 % on a 6-sample
+        robustness study); ``True`` from the first run; ``False`` never.
+        Without a C compiler the VM evaluates them, with the same results.
     """
 
     def __init__(self, drive: Drive, *, rtol: float | None = None, output_step: float | None = None,
@@ -566,7 +569,7 @@ class Simulator:
         t_end = float(self.drive.scenario.simulation.t_end if t_end is None else t_end)
         if not t_end > 0:
             raise ValueError(f"t_end must be positive, got {t_end}")
-        self._compile_now = self.compiled is True or (self.compiled is None and self._runs >= 1)
+        self._compile_now = self.compiled is True or (self.compiled is None and self.adaptive and self._runs >= 1)
         self._runs += 1
         h = self.h
         self._uh = np.array([self.chain.inputs[n] for n in self.held], dtype=float)

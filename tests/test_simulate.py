@@ -234,6 +234,8 @@ def test_compiled_outputs_equal_the_vm_bit_for_bit(variant, monkeypatch):
     assert r1.events == r2.events
     # never compiled, and without a compiler: the same numbers
     assert Simulator(d, compiled=False).run(5.0).stats["compiled_outputs"] is False
+    one_shot = Simulator(d, adaptive=False)  # sweep samples, per-sample plants: never by default
+    assert [one_shot.run(1.0).stats["compiled_outputs"] for _ in range(2)] == [False, False]
     monkeypatch.setenv("CC", "/nonexistent/cc")
     r3 = Simulator(d, compiled=True).run(5.0)
     assert r3.stats["compiled_outputs"] is False
