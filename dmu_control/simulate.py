@@ -51,7 +51,7 @@ OUTPUT_KEYS: tuple[str, ...] = (
 )
 _EV_TOL = 1e-9
 _BLOCK = 256  # samples per evaluation of the mapped output and event functions
-_KINK_SPACING = 0.1  # s: a schedule kink at least this far from the others ends an integrator call
+_KINK_SPACING = 0.1  # s: a schedule kink this far from the others and from t = 0 ends an integrator call
 _MIN_COMPILED = 32  # fewer samples: CasADi's VM (the padding of a block would cost more)
 
 
