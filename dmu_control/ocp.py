@@ -305,14 +305,41 @@ _ROW = {k: i for i, k in enumerate(_OUT)}
 # each row is (expression, lower, upper, tag or one tag per column); Y holds _OUT rows at nodes (columns).
 
 
+#: Node limits on a single output, ``(output row, lower limit attribute of PressureOCP or a value, tag)``.
+#: Where the output is a fixed multiple of one state (engine speed, vehicle speed), the limit is a bound
+#: of that state's node variables instead of a constraint row (:func:`_state_bound`).
+_TAG_V = "vehicle speed >= 0"
+_TAG_ENGINE = "engine speed >= stall + margin"
+
+
+def _state_bound(out: ca.Function, row: str, nz: int) -> tuple[int, float] | None:
+    """``(state index j, c)`` when output ``row`` of ``out(s, u)`` is ``c * s[j]`` with c > 0, else None."""
+    s, u = ca.SX.sym("s", nz), ca.SX.sym("u")
+    e = out(s, u)[_ROW[row]]
+    if ca.depends_on(e, u):
+        return None
+    J = ca.jacobian(e, s)
+    if ca.depends_on(J, ca.vertcat(s, u)) or J.nnz() != 1:
+        return None
+    j = int(J.sparsity().get_col()[0])
+    c = float(ca.evalf(ca.substitute(J, s, ca.DM.zeros(nz)))[j])
+    if c <= 0 or float(ca.evalf(ca.substitute(e, s, ca.DM.zeros(nz)))) != 0.0:
+        return None
+    return j, c
+
+
 def _slip_node_rows(P: PressureOCP, Y: Any, lo: Any, hi: Any, slip_tags: Any) -> list[tuple[Any, Any, Any, Any]]:
     """Slip-phase nodes: slip within the sub-phase's mu-table piece (equal to the breakpoint at its end),
-    vehicle not rolling back, engine above stall + margin, traction within adhesion."""
+    vehicle not rolling back, engine above stall + margin (rows only where they are not state bounds,
+    :attr:`PressureOCP.node_bounds`), traction within adhesion."""
     r = _ROW
-    return [(Y[r["slip"], :] / 10.0, np.asarray(lo) / 10.0, np.asarray(hi) / 10.0, slip_tags),
-            (Y[r["v"], :], 0.0, math.inf, "vehicle speed >= 0"),
-            ((Y[r["w_engine"], :] - P.w_min) / 10.0, 0.0, math.inf, "engine speed >= stall + margin"),
-            ((Y[r["adhesion"], :] - Y[r["F_traction"], :]) / 1e4, 0.0, math.inf, "traction <= adhesion")]
+    rows = [(Y[r["slip"], :] / 10.0, np.asarray(lo) / 10.0, np.asarray(hi) / 10.0, slip_tags)]
+    if "v" not in P.node_bounds:
+        rows.append((Y[r["v"], :], 0.0, math.inf, _TAG_V))
+    if "w_engine" not in P.node_bounds:
+        rows.append(((Y[r["w_engine"], :] - P.w_min) / 10.0, 0.0, math.inf, _TAG_ENGINE))
+    rows.append(((Y[r["adhesion"], :] - Y[r["F_traction"], :]) / 1e4, 0.0, math.inf, "traction <= adhesion"))
+    return rows
 
 
 def _lockup_rows(yT: Any) -> list[tuple[Any, Any, Any, Any]]:
@@ -323,10 +350,12 @@ def _lockup_rows(yT: Any) -> list[tuple[Any, Any, Any, Any]]:
 def _settle_node_rows(P: PressureOCP, Y: Any) -> list[tuple[Any, Any, Any, Any]]:
     """Settle-window nodes: stuck torque within the static capacity, engine speed, adhesion."""
     r = _ROW
-    return [((Y[r["cap"], :] - Y[r["lam"], :]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity"),
-            ((Y[r["cap"], :] + Y[r["lam"], :]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity"),
-            ((Y[r["w_engine"], :] - P.w_min) / 10.0, 0.0, math.inf, "engine speed >= stall + margin"),
-            ((Y[r["adhesion"], :] - Y[r["F_traction"], :]) / 1e4, 0.0, math.inf, "traction <= adhesion")]
+    rows = [((Y[r["cap"], :] - Y[r["lam"], :]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity"),
+            ((Y[r["cap"], :] + Y[r["lam"], :]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity")]
+    if "w_engine" not in P.node_bounds_settle:
+        rows.append(((Y[r["w_engine"], :] - P.w_min) / 10.0, 0.0, math.inf, _TAG_ENGINE))
+    rows.append(((Y[r["adhesion"], :] - Y[r["F_traction"], :]) / 1e4, 0.0, math.inf, "traction <= adhesion"))
+    return rows
 
 
 def _engagement_rows(P: PressureOCP, T: Any) -> list[tuple[Any, Any, Any, Any]]:
@@ -688,6 +717,17 @@ class PressureOCP:
         models1 = [_model(self.drive, L, m1, piece) for piece in self.mu_pieces]
         self.out1 = models1[0][1]
         f2, self.out2 = _model(self.drive, L, m2)
+        # engine and vehicle speed limits at the nodes: bounds of one state where the output is a multiple of
+        # it (measured at N = 200: 425 inequality rows, ~850 rows of IPOPT's KKT system, fewer)
+        self.node_bounds: dict[str, tuple[int, float]] = {}
+        self.node_bounds_settle: dict[str, tuple[int, float]] = {}
+        for row in ("v", "w_engine"):
+            found = [_state_bound(out, row, L.nz) for _f, out in models1]
+            if found[0] is not None and all(b == found[0] for b in found):
+                self.node_bounds[row] = found[0]
+        found_settle = _state_bound(self.out2, "w_engine", L.nz)
+        if found_settle is not None:
+            self.node_bounds_settle["w_engine"] = found_settle
         G1s = [_collocation(f, L.nz, d) for f, _ in models1]
         G2 = _collocation(f2, L.nz, d)
         self._G1s, self._models1, self._G2 = G1s, models1, G2
@@ -789,6 +829,15 @@ class PressureOCP:
         lbx[rows], ubx[rows] = cl.kiss_pressure / BAR, cl.max_pressure / BAR
         oU = self._blocks["U"][0]
         lbx[oU:oU + N], ubx[oU:oU + N] = -1.0, 1.0
+        # node limits that are state bounds (engine speed, vehicle speed), at the nodes after the start
+        lim = {"v": 0.0, "w_engine": self.w_min}
+        tag = {"v": _TAG_V, "w_engine": _TAG_ENGINE}
+        self._bound_tags: list[tuple[np.ndarray, str]] = []
+        for blk_name, n_int, found_b in (("C1", N, self.node_bounds), ("C2", N2, self.node_bounds_settle)):
+            nodes = self._blocks[blk_name][0] + np.arange(n_int) * nz * d + (d - 1) * nz
+            for row, (j, c) in found_b.items():
+                lbx[nodes + j] = np.maximum(lbx[nodes + j], lim[row] / (c * L.scale[j]))
+                self._bound_tags.append((nodes + j, tag[row]))
         oE = self._blocks["E"][0]
         lbx[oE:oE + N + 1], ubx[oE:oE + N + 1] = 0.0, self.e_max / E_SC
         lbx[oE], ubx[oE] = 0.0, 0.0
@@ -898,15 +947,23 @@ class PressureOCP:
                   "mumps_permuting_scaling": 0, "mumps_scaling": 0,
                   # QAMD ordering: its analysis phase (repeated at every solve) took 38 ms at N = 200 with the
                   # default ordering; a warm re-solve 61 instead of 124 ms
-                  "mumps_pivot_order": 6}
+                  "mumps_pivot_order": 6,
+                  # measured on railcar_laden (N = 50..800, the same optima): no least-squares estimate of
+                  # the constraint multipliers at the start (one KKT factorisation less) and no residual
+                  # checks of the search direction (MUMPS solves the exact-Hessian KKT systems accurately;
+                  # the iterates are the same without the checks).  Bound multipliers from mu as well saved
+                  # another iteration but sent 3 of 21 perturbed seeds to another local optimum (N = 50).
+                  "constr_mult_init_max": 0.0, "fast_step_computation": "yes"}
             if warm == "robust":
                 io.update({"mu_strategy": "monotone", "mu_init": 0.1, "max_iter": 300})
             elif warm:
-                # mu_init 1e-5 / push 1e-8, adaptive barrier: a 5 % mass change re-solves in 4-6 iterations
-                # (measured, N = 50..800; the monotone barrier took 6-11)
+                # push 1e-8 and a monotone barrier from mu = 1e-9: a 5 % mass change re-solves in 4-6
+                # iterations (measured, N = 50..800: as many as with the adaptive barrier from 1e-5, whose
+                # quality-function search costs extra back-solves: N = 200 warm 38.5 -> 34.5 ms; the
+                # monotone barrier from 1e-5 took 6-11 iterations)
                 io.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-8,
                            "warm_start_mult_bound_push": 1e-8, "warm_start_slack_bound_push": 1e-8,
-                           "mu_init": 1e-5, "mu_strategy": "adaptive",
+                           "mu_init": 1e-9, "mu_strategy": "monotone",
                            # a warm start that goes wrong is cut short; the caller retries cold
                            "max_wall_time": 10.0 + 0.05 * self.N})
             opts = {"expand": True, "print_time": False, "ipopt": io}
@@ -1109,12 +1166,16 @@ class PressureOCP:
             if lo != hi and abs(lam) > tol and tag not in out:
                 out.append(tag)
         lx = sol["lam_x"]
+        # (CasADi's sign convention: a negative bound multiplier is an active lower bound, positive upper)
+        for pos, tag in self._bound_tags:  # lower bounds
+            if np.any(lx[pos] < -tol) and tag not in out:
+                out.append(tag)
         if np.any(np.abs(self._get(lx, "U")) > tol):
             out.append("|dp/dt| <= max_pressure_rate")
         Zl = self._get(lx, "C1")[self._last]  # the nodes after the start
         if np.any(np.abs(Zl[self.L.i_pc]) > tol):
             out.append("kiss pressure <= p <= p_max")
-        if np.any(np.abs(self._get(lx, "E")[0, 1:]) > tol):
+        if np.any(self._get(lx, "E")[0, 1:] > tol):  # the upper bound (E >= 0 near the start is not a limit)
             out.append("slip energy <= limit")
         return out
 

@@ -253,3 +253,45 @@ def test_collocation_quadrature_is_the_radau_rule(d):
     assert float(end) == pytest.approx(2.0)
     if d >= 2:  # the integral of t over [0, 2] (degree 1: exact from d = 2 on)
         assert float(q[0]) == pytest.approx(2.0, rel=1e-12)
+
+
+def test_speed_limits_are_state_bounds_equal_to_the_rows_they_replace(laden):
+    # engine speed and vehicle speed are multiples of one state: their node limits are variable bounds
+    P = O.PressureOCP(laden, N=20)
+    assert set(P.node_bounds) == {"v", "w_engine"} and set(P.node_bounds_settle) == {"w_engine"}
+    rng = np.random.default_rng(3)
+    for _f, out in P._models1:
+        for row, (j, c) in P.node_bounds.items():
+            for _ in range(3):
+                s = rng.standard_normal(P.L.nz) * P.L.scale
+                y = float(np.array(out(s, 0.3)).ravel()[O._ROW[row]])
+                assert y == pytest.approx(c * s[j], rel=1e-12)
+    # the bound sits on every node after the start (the last collocation point of each interval)
+    d, nz = P.d, P.L.nz
+    j, c = P.node_bounds["w_engine"]
+    o = P._blocks["C1"][0]
+    nodes = o + np.arange(P.N) * nz * d + (d - 1) * nz + j
+    assert np.allclose(P.lbx[nodes] * P.L.scale[j] * c, O.min_engine_speed(laden))
+    # a linear output of two states (slip) or a nonlinear one (adhesion) stays a constraint row
+    assert O._state_bound(P.out1, "slip", nz) is None
+    assert O._state_bound(P.out1, "adhesion", nz) is None
+
+
+def test_an_active_engine_speed_bound_is_reported(laden):
+    # a heavy slip-energy weight makes the optimum lug the engine down to the stall margin
+    P = O.PressureOCP(laden, N=50)
+    sol = P.solve(O.Weights(1.0, 1.0, 0.0))
+    assert sol["success"]
+    tr = P.trajectory(sol["w"])
+    w_min = O.min_engine_speed(laden)
+    assert np.min(tr["w_engine"]) >= w_min - 1e-6
+    assert np.min(tr["w_engine"]) < w_min + 1e-3  # at the margin
+    active = P.active_constraints(sol)
+    assert "engine speed >= stall + margin" in active
+    # the slip energy stays far below its limit: its bound is not reported (E >= 0 at the start is no limit)
+    assert float(P._terms(sol["w"])[1]) < 0.5 * P.e_max
+    assert "slip energy <= limit" not in active
+    # the default weights leave the engine well above the margin: not reported
+    sol0 = P.solve(O.Weights())
+    assert np.min(P.trajectory(sol0["w"])["w_engine"]) > w_min + 10.0
+    assert "engine speed >= stall + margin" not in P.active_constraints(sol0)
