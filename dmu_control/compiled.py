@@ -35,7 +35,7 @@ log = logging.getLogger(__name__)
 #: Flags: no fast-math and no FMA contraction, so the compiled code rounds as CasADi's VM does.
 CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off")
 
-_loaded: dict[str, ca.Function] = {}
+_loaded: dict[str, list[ca.Function]] = {}
 _failed: set[str] = set()
 
 
@@ -63,6 +63,8 @@ def _compiler() -> list[str] | None:
 def compile_function(F: ca.Function) -> ca.Function | None:
     """``F`` as a compiled external function, or ``None`` where that is not possible.
 
+    The same as ``compile_functions([F], F.name())[0]``.
+
     Parameters
     ----------
     F : casadi.Function
@@ -76,13 +78,34 @@ def compile_function(F: ca.Function) -> ca.Function | None:
         code; ``None`` when compiling is disabled, no compiler is found or the
         compiler fails (logged at debug level once per source).
     """
+    out = compile_functions([F], F.name())
+    return None if out is None else out[0]
+
+
+def compile_functions(Fs: list[ca.Function], name: str) -> list[ca.Function] | None:
+    """Functions ``Fs`` compiled into one library (one compiler run), or ``None``.
+
+    Parameters
+    ----------
+    Fs : list of casadi.Function
+        Functions with distinct names that CasADi can generate C code for.
+    name : str
+        Base name of the library.
+
+    Returns
+    -------
+    list of casadi.Function or None
+        The compiled functions in the order of ``Fs`` (same names, inputs
+        and outputs), or ``None`` as for :func:`compile_function`.
+    """
     if not enabled():
         return None
     cc = _compiler()
     if cc is None:
         return None
-    cg = ca.CodeGenerator(f"{F.name()}.c", {"with_header": False})
-    cg.add(F)
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for F in Fs:
+        cg.add(F)
     src = cg.dump()
     key = hashlib.sha256("\0".join([src, ca.__version__, platform.machine(), platform.system(),
                                     " ".join(cc), " ".join(CFLAGS)]).encode()).hexdigest()[:24]
@@ -90,12 +113,12 @@ def compile_function(F: ca.Function) -> ca.Function | None:
         return _loaded[key]
     if key in _failed:
         return None
-    lib = cache_dir() / f"{F.name()}_{key}.so"
+    lib = cache_dir() / f"{name}_{key}.so"
     try:
         if not lib.exists():
             lib.parent.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
-                c_file = Path(tmp) / f"{F.name()}.c"
+                c_file = Path(tmp) / f"{name}.c"
                 c_file.write_text(src)
                 out = Path(tmp) / lib.name
                 proc = subprocess.run([*cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"],
@@ -103,9 +126,9 @@ def compile_function(F: ca.Function) -> ca.Function | None:
                 if proc.returncode != 0:
                     raise OSError(proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "compiler failed")
                 os.replace(out, lib)  # atomic: a concurrent process sees no half-written library
-        G = ca.external(F.name(), str(lib))
+        G = [ca.external(F.name(), str(lib)) for F in Fs]
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
-        log.debug("compiling %s failed (%s); CasADi's VM evaluates it", F.name(), exc)
+        log.debug("compiling %s failed (%s); CasADi's VM evaluates it", name, exc)
         _failed.add(key)
         if isinstance(exc, RuntimeError):  # a cached library that does not load: not kept for the next run
             lib.unlink(missing_ok=True)

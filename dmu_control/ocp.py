@@ -69,6 +69,7 @@ from scipy.optimize import brentq
 from .chain import CASADI, FORWARD, NUMPY, STUCK
 from .errors import EXIT_BUG, DmuError, InfeasibleDesign, ModelError
 from .metrics import compute_metrics
+from .nlp_stages import Stage, StageNLP
 from .powertrain import Drive, build_drive
 from .resistance import adhesion_limit
 from .scenario import Optimization, Scenario
@@ -670,12 +671,18 @@ class PressureOCP:
         Slip-energy limit, J (default :func:`slip_energy_limit`).
     objective : {"weighted", "time"}
         ``time`` minimises T only (used to diagnose infeasible designs).
+    compiled : bool, optional
+        Evaluate the stage functions and their derivatives as compiled C
+        (default: when a C compiler is available, see
+        :mod:`dmu_control.compiled`; ``False``: CasADi's VM, the same numbers
+        to rounding).
     """
 
     def __init__(self, sc: Scenario, gear: int | None = None, *, N: int | None = None,
                  t_max: float | None = None, solver: str | None = None, energy_limit: float | None = None,
-                 objective: str = "weighted") -> None:
+                 objective: str = "weighted", compiled: bool | None = None) -> None:
         t_build = time.perf_counter()
+        self._compiled_derivatives = compiled
         o = settings(sc)
         self.sc = sc
         self.drive = build_drive(sc, "lamellar", gear)
@@ -745,7 +752,6 @@ class PressureOCP:
             off += r_ * c_
         self.n_w = off
         w = ca.MX.sym("w", self.n_w)
-        wj, we, wt = ca.MX.sym("wj"), ca.MX.sym("we"), ca.MX.sym("wt")
         sc_z = ca.DM(L.scale)
         sc_c = ca.repmat(sc_z, d, 1)
 
@@ -789,33 +795,14 @@ class PressureOCP:
         Y1 = ca.horzcat(*Y1s)
         Y2 = self.out2.map(N2)(Z2, u2)
         yT = models1[-1][1](Z1[:, N], U[N - 1])
-        g, lbg, ubg, tags = [], [], [], []
-
-        def add(expr: Any, lo: Any, hi: Any, tag: Any) -> None:
-            expr = ca.vec(expr)
-            n = expr.shape[0]
-            g.append(expr)
-            lbg.append(np.broadcast_to(np.asarray(lo, float), (n,)).copy())
-            ubg.append(np.broadcast_to(np.asarray(hi, float), (n,)).copy())
-            tags.extend([tag] * n if isinstance(tag, str) else tag)
-
-        add(gap1, 0.0, 0.0, "dynamics")
-        add(gap2, 0.0, 0.0, "dynamics")
         # the slip energy so far at the nodes: interval by interval (a sum in one constraint row, dense,
         # made CasADi's derivative generation quadratic in N: 15 s instead of 1.9 s to build N = 200)
-        add((E1[:, 1:] - E1[:, :-1] - q1[0, :]) / E_SC, 0.0, 0.0, "dynamics")
         Eslip = E1[0, N]
         Jjerk = ca.sum2(q1[1, :]) + ca.sum2(q2[1, :])  # integral of jerk^2 over both phases
-        for row in (_slip_node_rows(self, Y1, self._slip_lo, self._slip_hi, self._slip_tags) + _lockup_rows(yT)
-                    + _settle_node_rows(self, Y2) + _engagement_rows(self, T)):
-            add(*row)
-        self.g_tags = tags
-        self.lbg = np.concatenate(lbg)
-        self.ubg = np.concatenate(ubg)
         reg = _REG * ca.sum2(h1row * Us**2)
-        J = _objective(self, (wj, we, wt), Jjerk, Eslip, T, reg)
         self._terms = ca.Function("terms", [w], [Jjerk, Eslip, T, reg])
-        nlp = {"x": w, "f": J, "g": ca.vertcat(*g), "p": ca.vertcat(wj, we, wt)}
+        self._stages = self._stage_nlp()
+        nlp = self._stages.nlp
         # bounds
         lbx, ubx = np.full(self.n_w, -np.inf), np.full(self.n_w, np.inf)
         oT = self._blocks["T"][0]
@@ -856,11 +843,119 @@ class PressureOCP:
     def violation(self, w: np.ndarray) -> float:
         """Largest (scaled) violation of the constraints and bounds at ``w``."""
         if not hasattr(self, "_gfun"):
-            self._gfun = ca.Function("gfun", [self._nlp["x"]], [self._nlp["g"]])
-        g = np.array(self._gfun(w)).ravel()
+            self._gfun = ca.Function("gfun", [self._nlp["x"], self._nlp["p"]], [self._nlp["g"]])
+        g = np.array(self._gfun(w, 0.0)).ravel()
         vg = np.maximum(self.lbg - g, g - self.ubg)
         vx = np.maximum(self.lbx - w, w - self.ubx)
         return float(max(np.max(vg, initial=0.0), np.max(vx, initial=0.0), 0.0))
+
+    def _stage_nlp(self) -> StageNLP:
+        """The NLP as stages (:mod:`dmu_control.nlp_stages`): slip intervals (one type per sub-phase),
+        the lock-up condition, settle intervals and the global terms; sets ``lbg``, ``ubg``, ``g_tags``.
+
+        Every stage function is built from the sub-phase's collocation function and model outputs and
+        the OCP's row helpers (:func:`_slip_node_rows` ...), the same ones the fatrop ordering uses.
+        """
+        L, N, N2, d, nz = self.L, self.N, self.N2, self.d, self.L.nz
+        nph = len(self.n_ph)
+        sc_z = np.asarray(L.scale, float)
+        sc_c = np.tile(sc_z, d)
+        last = (d - 1) * nz
+        blocks = self._blocks
+
+        def pos(name: str, row: Any, col: Any) -> np.ndarray:
+            o_, r_, _c = blocks[name]
+            return o_ + np.asarray(col) * r_ + np.asarray(row)
+
+        def node(k: int) -> np.ndarray:
+            """Indices of node k's state: the start, else the last collocation point before it."""
+            j = np.arange(nz)
+            if k == 0:
+                return pos("Z0", j, 0)
+            return pos("C1", last + j, k - 1) if k <= N else pos("C2", last + j, k - N - 1)
+
+        p = ca.SX.sym("p", 3)
+        wts = (p[0], p[1], p[2])
+        stages: list[Stage] = []
+        lbg: list[np.ndarray] = []
+        ubg: list[np.ndarray] = []
+        tags: list[str] = []
+
+        def rows_of(rows: list[tuple[Any, Any, Any, Any]], n: int) -> tuple[list[Any], np.ndarray, np.ndarray,
+                                                                                  list[list[str]]]:
+            exprs, lo, hi, tg = [], [], [], []
+            for e, lo_, hi_, tag in rows:
+                exprs.append(e)
+                lo.append(np.broadcast_to(np.asarray(lo_, float), (n,)))
+                hi.append(np.broadcast_to(np.asarray(hi_, float), (n,)))
+                tg.append([tag] * n if isinstance(tag, str) else list(tag))
+            return exprs, np.array(lo).reshape(-1, n), np.array(hi).reshape(-1, n), tg
+
+        def add(name: str, v: Any, c: Any, g_parts: list[Any], f: Any, vi: np.ndarray, cv: np.ndarray,
+                lo: np.ndarray, hi: np.ndarray, tg: list[list[str]]) -> None:
+            fun = ca.Function(name, [v, c, p], [ca.vertcat(*g_parts), ca.SX(f)])
+            stages.append(Stage(name, fun, vi, cv))
+            n = vi.shape[1]
+            lbg.append(lo.ravel(order="F"))
+            ubg.append(hi.ravel(order="F"))
+            tags.extend(tg[r][k] for k in range(n) for r in range(len(tg)))
+
+        # slip intervals, one stage type per sub-phase: v = (node, collocation points, rate, duration,
+        # slip energy at both ends), c = 1 / intervals of the sub-phase
+        k0 = 0
+        for i, (G1, (_f, out1), n_i) in enumerate(zip(self._G1s, self._models1, self.n_ph)):
+            v = ca.SX.sym("v", nz + nz * d + 4)
+            c = ca.SX.sym("c", 1)
+            zs, C = v[:nz] * sc_z, v[nz:nz + nz * d] * sc_c
+            Us, Ti, Ek, Ek1 = v[nz + nz * d], v[nz + nz * d + 1], v[nz + nz * d + 2], v[nz + nz * d + 3]
+            h = Ti * c[0]
+            res, _zend, q = G1(zs, C, Us * self.rate, h)
+            y = out1(C[last:last + nz], Us * self.rate)
+            sl = slice(k0, k0 + n_i)
+            exprs, lo, hi, tg = rows_of(_slip_node_rows(self, y, self._slip_lo[sl], self._slip_hi[sl],
+                                                        self._slip_tags[sl]), n_i)
+            ng0 = nz * d + 1
+            lo = np.vstack([np.zeros((ng0, n_i)), lo])
+            hi = np.vstack([np.zeros((ng0, n_i)), hi])
+            tg = [["dynamics"] * n_i] * ng0 + tg
+            ks = np.arange(k0, k0 + n_i)
+            vi = np.vstack([np.column_stack([node(int(k)) for k in ks]),
+                            np.column_stack([pos("C1", np.arange(nz * d), k) for k in ks]),
+                            pos("U", 0, ks)[None, :], np.full((1, n_i), pos("T", i, 0)),
+                            pos("E", 0, ks)[None, :], pos("E", 0, ks + 1)[None, :]])
+            f = _objective(self, wts, q[1], 0.0, 0.0, _REG * h * Us**2)
+            add(f"slip{i}", v, c, [res / sc_c, (Ek1 * E_SC - Ek * E_SC - q[0]) / E_SC, *exprs], f, vi,
+                np.full((1, n_i), 1.0 / n_i), lo, hi, tg)
+            k0 += n_i
+        # lock-up: no lurch, at the last node with the last rate
+        v = ca.SX.sym("v", nz + 1)
+        c = ca.SX.sym("c", 0)
+        exprs, lo, hi, tg = rows_of(_lockup_rows(self._models1[-1][1](v[:nz] * sc_z, v[nz] * self.rate)), 1)
+        add("lockup", v, c, exprs, 0.0 * v[0], np.concatenate([node(N), pos("U", 0, [N - 1])])[:, None],
+            np.zeros((0, 1)), lo, hi, tg)
+        # settle intervals: v = (node, collocation points), the command rising at the rate limit
+        v = ca.SX.sym("v", nz + nz * d)
+        c = ca.SX.sym("c", 0)
+        zs, C = v[:nz] * sc_z, v[nz:] * sc_c
+        res, _zend, q = self._G2(zs, C, self.rate, self.T2 / N2)
+        exprs, lo, hi, tg = rows_of(_settle_node_rows(self, self.out2(C[last:last + nz], self.rate)), N2)
+        ng0 = nz * d
+        js = np.arange(N2)
+        vi = np.vstack([np.column_stack([node(N + int(j)) for j in js]),
+                        np.column_stack([pos("C2", np.arange(nz * d), j) for j in js])])
+        add("settle", v, c, [res / sc_c, *exprs], _objective(self, wts, q[1], 0.0, 0.0, 0.0), vi,
+            np.zeros((0, N2)), np.vstack([np.zeros((ng0, N2)), lo]), np.vstack([np.zeros((ng0, N2)), hi]),
+            [["dynamics"] * N2] * ng0 + tg)
+        # global: engagement time, the slip energy at lock-up and the time in the cost
+        v = ca.SX.sym("v", nph + 1)
+        c = ca.SX.sym("c", 0)
+        T = ca.sum1(v[:nph])
+        exprs, lo, hi, tg = rows_of(_engagement_rows(self, T), 1)
+        add("global", v, c, exprs, _objective(self, wts, 0.0, v[nph] * E_SC, T, 0.0),
+            np.concatenate([pos("T", np.arange(nph), 0), pos("E", 0, [N])])[:, None], np.zeros((0, 1)),
+            lo, hi, tg)
+        self.lbg, self.ubg, self.g_tags = np.concatenate(lbg), np.concatenate(ubg), tags
+        return StageNLP(self.n_w, 3, stages, compiled=self._compiled_derivatives)
 
     def _sub_phases(self) -> None:
         """Split the slip phase at the breakpoints of the mu(slip) table.
@@ -966,7 +1061,9 @@ class PressureOCP:
                            "mu_init": 1e-9, "mu_strategy": "monotone",
                            # a warm start that goes wrong is cut short; the caller retries cold
                            "max_wall_time": 10.0 + 0.05 * self.N})
-            opts = {"expand": True, "print_time": False, "ipopt": io}
+            # the stage-wise exact derivatives (nlp_stages): small compiled functions instead of CasADi's
+            # derivatives of the whole expanded NLP
+            opts = {"expand": False, "print_time": False, "ipopt": io, **self._stages.options}
             S = ca.nlpsol("ocp", "ipopt", self._nlp, opts)
         else:
             st = self._stage

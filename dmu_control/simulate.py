@@ -34,6 +34,7 @@ Jerk is evaluated from the model: ``da/dt = (d a / d x) xdot + d a / d t``
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -183,7 +184,7 @@ class _Mode:
         self._g_gdot = _Fast(ca.Function("g_gdot", [t, x, uh], [gv, gdot]), [0, 1, 2], [0, 1])
         self.rhs = ca.Function("rhs", [t, x, uh], [xdot, qdot])
         self.modes = modes
-        self.sim = sim
+        self.sim = weakref.proxy(sim)  # no reference cycle: a finished simulator is freed at once
         self._chunks: dict[int, Any] = {}
         self._step: Any = None
         self._mapped: dict[int, _Fast] = {}

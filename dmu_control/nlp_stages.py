@@ -1,0 +1,204 @@
+"""A stage-structured NLP: small per-stage functions, their exact derivatives, assembled sparse.
+
+A direct-collocation OCP is a sum of stages (intervals) that each touch a
+few variables.  CasADi's automatic derivatives of the whole expanded NLP
+are one long instruction stream per derivative (343 000 instructions for
+the Lagrangian Hessian of the pressure OCP at N = 200) that the virtual
+machine streams from memory at every call.  Here each stage *type* is one
+small SX function ``S(v, c, p) -> (g, f)`` of its local variables ``v``
+(gathered from the decision vector by an index column per instance),
+per-instance constants ``c`` and the NLP parameters ``p``.  Its gradient,
+Jacobian and Lagrangian Hessian are derived symbolically once per type
+(a few hundred instructions each), compiled to C when a compiler is
+available (:mod:`dmu_control.compiled`; the code does not depend on the
+number of instances, so one library serves every N) and mapped over the
+instances; the global vectors and sparse matrices are assembled by constant
+sparse scatter matrices.  The functions are handed to ``nlpsol`` as its
+``grad_f``, ``jac_g`` and ``hess_lag`` (the signatures of CasADi's own
+``nlp_grad_f``, ``nlp_jac_g`` and ``nlp_hess_l``).
+
+The equations are not copied: every stage function is built from the
+model's functions by the caller, and :meth:`StageNLP.reference` gives the
+same NLP as one expression for CasADi's own derivatives (tests compare the
+two).
+
+Constraint rows are ordered stage type by stage type, instance by instance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .compiled import compile_functions
+
+
+@dataclass
+class Stage:
+    """One stage type and its instances.
+
+    Attributes
+    ----------
+    name : str
+        Identifier (C-safe) of the stage type.
+    fun : casadi.Function
+        SX function ``(v, c, p) -> (g, f)``: local constraint rows (column)
+        and objective contribution (scalar).
+    vi : ndarray of int, shape (nv, n)
+        Decision-vector index of each local variable, one column per
+        instance; the indices of one instance are distinct.
+    c : ndarray, shape (nc, n)
+        Per-instance constants.
+    """
+
+    name: str
+    fun: ca.Function
+    vi: np.ndarray
+    c: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.vi.shape[1])
+
+
+def _scatter(rows: np.ndarray, n_rows: int, n_cols: int) -> ca.DM:
+    """A constant 0/1 matrix that adds entry ``j`` of a vector into row ``rows[j]``."""
+    cols = np.arange(len(rows))
+    sp = ca.Sparsity.triplet(n_rows, n_cols, rows.tolist(), cols.tolist())
+    return ca.DM(sp, 1.0)
+
+
+class StageNLP:
+    """The NLP ``min sum f_s  s.t.  g = [g_s ...]`` of the stages, with assembled exact derivatives.
+
+    Parameters
+    ----------
+    nx : int
+        Number of decision variables.
+    np_ : int
+        Number of NLP parameters.
+    stages : list of Stage
+    compiled : bool, optional
+        Evaluate the stage functions as compiled C (default: when a C
+        compiler is available; CasADi's VM otherwise, same numbers to
+        rounding).
+    """
+
+    def __init__(self, nx: int, np_: int, stages: list[Stage], *, compiled: bool | None = None) -> None:
+        self.nx, self.np, self.stages = nx, np_, stages
+        x = ca.MX.sym("x", nx)
+        p = ca.MX.sym("p", np_)
+        self.x, self.p = x, p
+        # per stage type: the local derivative functions (SX)
+        funs: list[ca.Function] = []
+        self._local: list[dict[str, object]] = []
+        for s in stages:
+            v, c, pp = s.fun.sx_in()
+            g, f = s.fun(v, c, pp)
+            ng, nv = g.shape[0], v.shape[0]
+            if s.vi.shape[0] != nv:
+                raise ValueError(f"stage {s.name}: {s.vi.shape[0]} indices for {nv} local variables")
+            for k in range(s.n):
+                if len(set(s.vi[:, k].tolist())) != nv:
+                    raise ValueError(f"stage {s.name}, instance {k}: repeated variable indices")
+            lf, lg = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", ng)
+            J = ca.jacobian(g, v)
+            H = ca.tril(ca.hessian(lf * f + ca.dot(lg, g), v)[0])
+            opts = {"cse": True}
+            F_fg = ca.Function(f"{s.name}_fg", [v, c, pp], [g, f], opts)
+            F_gf = ca.Function(f"{s.name}_gf", [v, c, pp], [f, ca.gradient(f, v)], opts)
+            F_jac = ca.Function(f"{s.name}_jac", [v, c, pp], [g, J.nz[:]], opts)
+            F_hess = ca.Function(f"{s.name}_hess", [v, c, pp, lf, lg], [H.nz[:]], opts)
+            # (adj1_*: the reverse derivative of F_fg in the library, for nlpsol's multiplier gradient)
+            funs += [F_fg, F_gf, F_jac, F_hess, F_fg.reverse(1)]
+            self._local.append({"ng": ng, "nv": nv, "J": J.sparsity(), "H": H.sparsity()})
+        ext = compile_functions(funs, "stages") if compiled is not False else None
+        if compiled is True and ext is None:
+            raise RuntimeError("compiling the stage functions failed")
+        self.compiled = ext is not None
+        self._sx = funs
+        use = ext if ext is not None else funs
+        self.ng = int(sum(loc["ng"] * s.n for loc, s in zip(self._local, stages)))  # type: ignore[operator]
+        lam_f = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", self.ng)
+        g_parts, f_parts, grad_parts, jac_g_parts, jac_parts, hess_parts = [], [], [], [], [], []
+        grad_rows, jac_r, jac_c, hess_r, hess_c = [], [], [], [], []
+        off = 0
+        for i, (s, loc) in enumerate(zip(stages, self._local)):
+            ng, nv, n = int(loc["ng"]), int(loc["nv"]), s.n  # type: ignore[call-overload]
+            F_fg, F_gf, F_jac, F_hess = use[5 * i:5 * i + 4]
+            V = ca.reshape(x[s.vi.ravel(order="F").tolist()], nv, n)
+            C = ca.DM(np.asarray(s.c, float).reshape(-1, n))
+            gk, fk = F_fg.map(n)(V, C, p)
+            g_parts.append(ca.vec(gk))
+            f_parts.append(ca.sum2(fk))
+            fk2, Gk = F_gf.map(n)(V, C, p)
+            grad_parts.append(ca.vec(Gk))
+            grad_rows.append(s.vi.ravel(order="F"))
+            gk3, Jk = F_jac.map(n)(V, C, p)
+            jac_g_parts.append(ca.vec(gk3))
+            jac_parts.append(ca.vec(Jk))
+            Js: ca.Sparsity = loc["J"]  # type: ignore[assignment]
+            r_loc, c_loc = np.array(Js.get_triplet()[0], int), np.array(Js.get_triplet()[1], int)
+            for k in range(n):
+                jac_r.append(off + k * ng + r_loc)
+                jac_c.append(s.vi[c_loc, k])
+            Lk = ca.reshape(lam_g[off:off + ng * n], ng, n)
+            Hk = F_hess.map(n)(V, C, p, lam_f, Lk)
+            hess_parts.append(ca.vec(Hk))
+            Hs: ca.Sparsity = loc["H"]  # type: ignore[assignment]
+            a, b = (np.array(t, int) for t in Hs.get_triplet())
+            for k in range(n):
+                ga, gb = s.vi[a, k], s.vi[b, k]
+                hess_r.append(np.minimum(ga, gb))  # upper triangle of the global Hessian
+                hess_c.append(np.maximum(ga, gb))
+            off += ng * n
+        cat = np.concatenate
+        self.g = ca.vertcat(*g_parts)
+        self.f = sum(f_parts[1:], f_parts[0])
+        grad_all = ca.vertcat(*grad_parts)
+        grad_rows_a = cat(grad_rows)
+        A_grad = _scatter(grad_rows_a, nx, len(grad_rows_a))
+        grad = ca.mtimes(A_grad, grad_all)
+        # Jacobian: every local entry has its own global entry (rows belong to one stage)
+        jr, jc = cat(jac_r), cat(jac_c)
+        sp_j, mapping = ca.Sparsity.triplet(self.ng, nx, jr.tolist(), jc.tolist(), True)
+        mp = np.asarray(mapping, int)
+        if len(set(mp.tolist())) != len(mp):
+            raise ValueError("two stage Jacobian entries map to the same global entry")
+        jac_nz = ca.mtimes(_scatter(mp, sp_j.nnz(), len(mp)), ca.vertcat(*jac_parts))
+        # Hessian: entries of stages that share variables add up
+        hr, hc = cat(hess_r), cat(hess_c)
+        sp_h, mapping = ca.Sparsity.triplet(nx, nx, hr.tolist(), hc.tolist(), True)
+        mp = np.asarray(mapping, int)
+        hess_nz = ca.mtimes(_scatter(mp, sp_h.nnz(), len(mp)), ca.vertcat(*hess_parts))
+        self.grad_f = ca.Function("nlp_grad_f", [x, p], [self.f, grad], ["x", "p"], ["f", "grad_f_x"])
+        self.jac_g = ca.Function("nlp_jac_g", [x, p], [ca.vertcat(*jac_g_parts), ca.MX(sp_j, jac_nz)],
+                                 ["x", "p"], ["g", "jac_g_x"])
+        self.hess_lag = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.MX(sp_h, hess_nz)],
+                                    ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+
+    @property
+    def nlp(self) -> dict[str, ca.MX]:
+        """The NLP for ``nlpsol`` (with :attr:`options` for its derivatives): objective and constraints
+        evaluated by the compiled stage functions."""
+        return {"x": self.x, "p": self.p, "f": self.f, "g": self.g}
+
+    @property
+    def options(self) -> dict[str, object]:
+        """``nlpsol`` options that hand it the assembled derivative functions."""
+        return {"grad_f": self.grad_f, "jac_g": self.jac_g, "hess_lag": self.hess_lag,
+                "calc_lam_p": False, "calc_lam_x": False, "calc_multipliers": False}
+
+    def reference(self) -> dict[str, ca.MX]:
+        """The same NLP built from the SX stage functions only (for CasADi's own derivatives)."""
+        g_parts, f_parts = [], []
+        for i, s in enumerate(self.stages):
+            nv, n = s.vi.shape
+            V = ca.reshape(self.x[s.vi.ravel(order="F").tolist()], nv, n)
+            gk, fk = self._sx[5 * i].map(n)(V, ca.DM(np.asarray(s.c, float).reshape(-1, n)), self.p)
+            g_parts.append(ca.vec(gk))
+            f_parts.append(ca.sum2(fk))
+        return {"x": self.x, "p": self.p, "f": sum(f_parts[1:], f_parts[0]), "g": ca.vertcat(*g_parts)}
