@@ -49,6 +49,9 @@ def _simulate(drive: Drive, sched: PressureSchedule, t_end: float, **sim_kw: Any
     return Simulator(d, adaptive=False, **sim_kw).run(t_end)
 
 
+#: Relative start of the seeding ramp above the break-away pressure (far above the event tolerance).
+_ABOVE_BREAKAWAY = 1e-6
+
 #: The OCP's seeding ramp needs no 1e-10 accuracy: the optimum does not depend on the guess (to 1e-9 for
 #: 5 % perturbations, measured), and a 2 ms sample grid resolves intervals down to N = 800.
 GUESS_SIMULATION = {"rtol": 1e-7, "output_step": 2e-3}
@@ -88,7 +91,10 @@ def guess_ramp(drive: Drive, p0: float, p_hold: float, t_max: float,
     w_min = min_engine_speed(sc)
     last = None
     for _ in range(8):
-        s = ramp(p0, 0.0, r, p_hold)
+        # a hair above the break-away pressure: the car rolls from t = 0 (the OCP's start: brake in
+        # FORWARD with v >= 0), so the simulator builds no stuck-brake mode for the zero-length stuck
+        # phase at t = 0 (measured: the guess 31 -> 23 ms, the same optimum and iterations)
+        s = ramp(p0, _ABOVE_BREAKAWAY * p0, r, p_hold)
         res = _simulate(drive, s, t_max + t_settle, **GUESS_SIMULATION)
         lk = res.lockup_time()
         last = (s, res, lk if lk is not None else t_max)

@@ -124,6 +124,7 @@ class StageNLP:
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", self.ng)
         g_parts, f_parts, grad_parts, jac_g_parts, jac_parts, hess_parts = [], [], [], [], [], []
+        f_grad_parts = []  # the objective again from the gradient functions: nlp_grad_f does not evaluate g
         grad_rows, jac_r, jac_c, hess_r, hess_c = [], [], [], [], []
         off = 0
         for i, (s, loc) in enumerate(zip(stages, self._local)):
@@ -135,6 +136,7 @@ class StageNLP:
             g_parts.append(ca.vec(gk))
             f_parts.append(ca.sum2(fk))
             fk2, Gk = F_gf.map(n)(V, C, p)
+            f_grad_parts.append(ca.sum2(fk2))
             grad_parts.append(ca.vec(Gk))
             grad_rows.append(s.vi.ravel(order="F"))
             gk3, Jk = F_jac.map(n)(V, C, p)
@@ -174,7 +176,8 @@ class StageNLP:
         sp_h, mapping = ca.Sparsity.triplet(nx, nx, hr.tolist(), hc.tolist(), True)
         mp = np.asarray(mapping, int)
         hess_nz = ca.mtimes(_scatter(mp, sp_h.nnz(), len(mp)), ca.vertcat(*hess_parts))
-        self.grad_f = ca.Function("nlp_grad_f", [x, p], [self.f, grad], ["x", "p"], ["f", "grad_f_x"])
+        f_grad = sum(f_grad_parts[1:], f_grad_parts[0])
+        self.grad_f = ca.Function("nlp_grad_f", [x, p], [f_grad, grad], ["x", "p"], ["f", "grad_f_x"])
         self.jac_g = ca.Function("nlp_jac_g", [x, p], [ca.vertcat(*jac_g_parts), ca.MX(sp_j, jac_nz)],
                                  ["x", "p"], ["g", "jac_g_x"])
         self.hess_lag = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.MX(sp_h, hess_nz)],

@@ -778,25 +778,20 @@ class PressureOCP:
         h2 = self.T2 / N2
         Z2f = ca.horzcat(Z1[:, N], Z2)
         u2 = ca.DM.ones(1, N2) * self.rate  # after lock-up the command rises at the rate limit
-        r1s, q1s, Y1s = [], [], []
+        # node outputs and cost terms of a decision vector (post-processing; the NLP itself is built
+        # stage by stage in _stage_nlp from the same functions)
+        q1s, Y1s = [], []
         k0 = 0
         for G1, (_f, out1), n_i in zip(G1s, models1, self.n_ph):
             sl = slice(k0, k0 + n_i)
-            rk, _end, qk = G1.map(n_i)(Z1[:, sl], C1[:, sl], U[:, sl], h1row[:, sl])
-            r1s.append(rk)
-            q1s.append(qk)
+            q1s.append(G1.map(n_i)(Z1[:, sl], C1[:, sl], U[:, sl], h1row[:, sl])[2])
             Y1s.append(out1.map(n_i)(Z1[:, k0 + 1:k0 + n_i + 1], U[:, sl]))
             k0 += n_i
-        r1, q1 = ca.horzcat(*r1s), ca.horzcat(*q1s)
-        r2, _end2, q2 = G2.map(N2)(Z2f[:, :N2], C2, u2, h2)
-        inv_c = 1.0 / sc_c
-        gap1 = r1 * ca.repmat(inv_c, 1, N)
-        gap2 = r2 * ca.repmat(inv_c, 1, N2)
+        q1 = ca.horzcat(*q1s)
+        q2 = G2.map(N2)(Z2f[:, :N2], C2, u2, h2)[2]
         Y1 = ca.horzcat(*Y1s)
         Y2 = self.out2.map(N2)(Z2, u2)
         yT = models1[-1][1](Z1[:, N], U[N - 1])
-        # the slip energy so far at the nodes: interval by interval (a sum in one constraint row, dense,
-        # made CasADi's derivative generation quadratic in N: 15 s instead of 1.9 s to build N = 200)
         Eslip = E1[0, N]
         Jjerk = ca.sum2(q1[1, :]) + ca.sum2(q2[1, :])  # integral of jerk^2 over both phases
         reg = _REG * ca.sum2(h1row * Us**2)
@@ -901,7 +896,9 @@ class PressureOCP:
             tags.extend(tg[r][k] for k in range(n) for r in range(len(tg)))
 
         # slip intervals, one stage type per sub-phase: v = (node, collocation points, rate, duration,
-        # slip energy at both ends), c = 1 / intervals of the sub-phase
+        # slip energy at both ends), c = 1 / intervals of the sub-phase.  The slip energy so far is one
+        # variable per node with a row per interval (one dense "sum <= limit" row made CasADi's derivative
+        # generation quadratic in N: 15 s instead of 1.9 s to build N = 200)
         k0 = 0
         for i, (G1, (_f, out1), n_i) in enumerate(zip(self._G1s, self._models1, self.n_ph)):
             v = ca.SX.sym("v", nz + nz * d + 4)

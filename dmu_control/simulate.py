@@ -179,9 +179,8 @@ class _Mode:
                 g += [m * ev["slip"][c.name], 1.0 + 0.0 * t]
         gv = ca.densify(ca.vertcat(*g)) if g else ca.DM.zeros(0, 1)
         self.g = ca.Function("g", [t, x, uh], [gv])
-        # the event functions and their time derivatives along the trajectory (for Newton's method)
-        gdot = ca.densify(ca.jtimes(gv, x, xdot) + ca.jacobian(gv, t)) if g else ca.DM.zeros(0, 1)
-        self._g_gdot = _Fast(ca.Function("g_gdot", [t, x, uh], [gv, gdot]), [0, 1, 2], [0, 1])
+        self._gv = gv
+        self._g_gdot: _Fast | None = None  # built on the first event located in this mode
         self.rhs = ca.Function("rhs", [t, x, uh], [xdot, qdot])
         self.modes = modes
         self.sim = weakref.proxy(sim)  # no reference cycle: a finished simulator is freed at once
@@ -228,6 +227,11 @@ class _Mode:
 
     def g_and_rate(self, t: float, x: np.ndarray, uh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Event functions and their time derivatives at one point."""
+        if self._g_gdot is None:
+            # the event functions and their time derivatives along the trajectory (for Newton's method)
+            gv, tt, xx, xd = self._gv, self._t, self._x, self._xdot
+            gdot = ca.densify(ca.jtimes(gv, xx, xd) + ca.jacobian(gv, tt)) if gv.shape[0] else ca.DM.zeros(0, 1)
+            self._g_gdot = _Fast(ca.Function("g_gdot", [tt, xx, self._uh], [gv, gdot]), [0, 1, 2], [0, 1])
         g, gd = self._g_gdot(t, x, uh)
         return g.ravel(), gd.ravel()
 
@@ -657,14 +661,14 @@ class Simulator:
                 cur.add(T[:hit], X[:, :hit], Q[:, :hit], self._uh)
             ga = m.events(np.array([ta]), xa[:, None], self._uh[:, None])[:, 0]
             tb = float(T[hit])
-            step = m.step()
             uh = self._uh
             best: tuple[float, int, np.ndarray, np.ndarray] | None = None
             for i in np.nonzero(G[:, hit] < -_EV_TOL * (1 + np.abs(G[:, hit])))[0]:
                 if ga[i] < 0:  # already violated at the bracket start (grazing): switch now
                     He, xe, dq = 0.0, xa.copy(), np.zeros_like(qa)
                 else:
-                    He, xe, dq = _locate(m, step, ta, xa, uh, int(i), tb - ta, float(ga[i]), float(G[i, hit]))
+                    # (the step integrator is built here, not for a grazing switch at the bracket start)
+                    He, xe, dq = _locate(m, m.step(), ta, xa, uh, int(i), tb - ta, float(ga[i]), float(G[i, hit]))
                 if best is None or He < best[0]:
                     best = (He, int(i), xe, dq)
             assert best is not None

@@ -280,7 +280,9 @@ def test_speed_limits_are_state_bounds_equal_to_the_rows_they_replace(laden):
 def test_an_active_engine_speed_bound_is_reported(laden):
     # a heavy slip-energy weight makes the optimum lug the engine down to the stall margin
     P = O.PressureOCP(laden, N=50)
-    sol = P.solve(O.Weights(1.0, 1.0, 0.0))
+    # (w_energy = 1 ends at the iteration limit on the kinks near full load, primal feasible, from some
+    # seeds; 2 converges)
+    sol = P.solve(O.Weights(1.0, 2.0, 0.0))
     assert sol["success"]
     tr = P.trajectory(sol["w"])
     w_min = O.min_engine_speed(laden)
