@@ -1,6 +1,8 @@
 """Speed of the optimal-pressure-schedule OCP (a benchmark script, not a test).
 
-For N = 50, 100, 200, 400, 800: build time (NLP + IPOPT set-up), cold solve
+For N = 50, 100, 200, 400, 800: build time (stage functions, their compiled
+library -- compiled once per scenario, then loaded from the cache -- NLP and
+IPOPT set-up), cold solve
 (from the simulated-ramp guess), iterations, warm re-solve after a 5 % change
 of the vehicle mass (primal and dual start from the previous optimum; the
 re-built problem's build time is not counted in it) and the optimal cost.  In
