@@ -28,6 +28,7 @@ Constraint rows are ordered stage type by stage type, instance by instance.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -63,6 +64,15 @@ class Stage:
         return int(self.vi.shape[1])
 
 
+class _Local(NamedTuple):
+    """Sizes and derivative sparsity of one stage type."""
+
+    ng: int
+    nv: int
+    J: ca.Sparsity  # local Jacobian of g
+    H: ca.Sparsity  # lower triangle of the local Lagrangian Hessian
+
+
 def _scatter(rows: np.ndarray, n_rows: int, n_cols: int) -> ca.DM:
     """A constant 0/1 matrix that adds entry ``j`` of a vector into row ``rows[j]``."""
     cols = np.arange(len(rows))
@@ -93,7 +103,7 @@ class StageNLP:
         self.x, self.p = x, p
         # per stage type: the local derivative functions (SX)
         funs: list[ca.Function] = []
-        self._local: list[dict[str, object]] = []
+        self._local: list[_Local] = []
         for s in stages:
             v, c, pp = s.fun.sx_in()
             g, f = s.fun(v, c, pp)
@@ -113,14 +123,14 @@ class StageNLP:
             F_hess = ca.Function(f"{s.name}_hess", [v, c, pp, lf, lg], [H.nz[:]], opts)
             # (adj1_*: the reverse derivative of F_fg in the library, for nlpsol's multiplier gradient)
             funs += [F_fg, F_gf, F_jac, F_hess, F_fg.reverse(1)]
-            self._local.append({"ng": ng, "nv": nv, "J": J.sparsity(), "H": H.sparsity()})
+            self._local.append(_Local(ng, nv, J.sparsity(), H.sparsity()))
         ext = compile_functions(funs, "stages") if compiled is not False else None
         if compiled is True and ext is None:
             raise RuntimeError("compiling the stage functions failed")
         self.compiled = ext is not None
-        self._sx = funs
+        self._fg_sx = funs[0::5]  # the SX stage functions themselves (for reference())
         use = ext if ext is not None else funs
-        self.ng = int(sum(loc["ng"] * s.n for loc, s in zip(self._local, stages)))  # type: ignore[operator]
+        self.ng = sum(loc.ng * s.n for loc, s in zip(self._local, stages))
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", self.ng)
         g_parts, f_parts, grad_parts, jac_g_parts, jac_parts, hess_parts = [], [], [], [], [], []
@@ -128,7 +138,7 @@ class StageNLP:
         grad_rows, jac_r, jac_c, hess_r, hess_c = [], [], [], [], []
         off = 0
         for i, (s, loc) in enumerate(zip(stages, self._local)):
-            ng, nv, n = int(loc["ng"]), int(loc["nv"]), s.n  # type: ignore[call-overload]
+            ng, nv, n = loc.ng, loc.nv, s.n
             F_fg, F_gf, F_jac, F_hess = use[5 * i:5 * i + 4]
             V = ca.reshape(x[s.vi.ravel(order="F").tolist()], nv, n)
             C = ca.DM(np.asarray(s.c, float).reshape(-1, n))
@@ -142,16 +152,14 @@ class StageNLP:
             gk3, Jk = F_jac.map(n)(V, C, p)
             jac_g_parts.append(ca.vec(gk3))
             jac_parts.append(ca.vec(Jk))
-            Js: ca.Sparsity = loc["J"]  # type: ignore[assignment]
-            r_loc, c_loc = np.array(Js.get_triplet()[0], int), np.array(Js.get_triplet()[1], int)
+            r_loc, c_loc = (np.array(t, int) for t in loc.J.get_triplet())
             for k in range(n):
                 jac_r.append(off + k * ng + r_loc)
                 jac_c.append(s.vi[c_loc, k])
             Lk = ca.reshape(lam_g[off:off + ng * n], ng, n)
             Hk = F_hess.map(n)(V, C, p, lam_f, Lk)
             hess_parts.append(ca.vec(Hk))
-            Hs: ca.Sparsity = loc["H"]  # type: ignore[assignment]
-            a, b = (np.array(t, int) for t in Hs.get_triplet())
+            a, b = (np.array(t, int) for t in loc.H.get_triplet())
             for k in range(n):
                 ga, gb = s.vi[a, k], s.vi[b, k]
                 hess_r.append(np.minimum(ga, gb))  # upper triangle of the global Hessian
@@ -201,7 +209,7 @@ class StageNLP:
         for i, s in enumerate(self.stages):
             nv, n = s.vi.shape
             V = ca.reshape(self.x[s.vi.ravel(order="F").tolist()], nv, n)
-            gk, fk = self._sx[5 * i].map(n)(V, ca.DM(np.asarray(s.c, float).reshape(-1, n)), self.p)
+            gk, fk = self._fg_sx[i].map(n)(V, ca.DM(np.asarray(s.c, float).reshape(-1, n)), self.p)
             g_parts.append(ca.vec(gk))
             f_parts.append(ca.sum2(fk))
         return {"x": self.x, "p": self.p, "f": sum(f_parts[1:], f_parts[0]), "g": ca.vertcat(*g_parts)}
