@@ -133,18 +133,15 @@ class StageNLP:
         self.ng = sum(loc.ng * s.n for loc, s in zip(self._local, stages))
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", self.ng)
-        g_parts, f_parts, grad_parts, jac_g_parts, jac_parts, hess_parts = [], [], [], [], [], []
+        grad_parts, jac_g_parts, jac_parts, hess_parts = [], [], [], []
         f_grad_parts = []  # the objective again from the gradient functions: nlp_grad_f does not evaluate g
         grad_rows, jac_r, jac_c, hess_r, hess_c = [], [], [], [], []
         off = 0
+        self.g, self.f = self._fg(use[0::5])
         for i, (s, loc) in enumerate(zip(stages, self._local)):
             ng, nv, n = loc.ng, loc.nv, s.n
-            F_fg, F_gf, F_jac, F_hess = use[5 * i:5 * i + 4]
-            V = ca.reshape(x[s.vi.ravel(order="F").tolist()], nv, n)
-            C = ca.DM(np.asarray(s.c, float).reshape(-1, n))
-            gk, fk = F_fg.map(n)(V, C, p)
-            g_parts.append(ca.vec(gk))
-            f_parts.append(ca.sum2(fk))
+            F_gf, F_jac, F_hess = use[5 * i + 1:5 * i + 4]
+            V, C = self._gather(s)
             fk2, Gk = F_gf.map(n)(V, C, p)
             f_grad_parts.append(ca.sum2(fk2))
             grad_parts.append(ca.vec(Gk))
@@ -152,22 +149,19 @@ class StageNLP:
             gk3, Jk = F_jac.map(n)(V, C, p)
             jac_g_parts.append(ca.vec(gk3))
             jac_parts.append(ca.vec(Jk))
+            # global positions of the local entries, instance by instance (the order of vec(Jk), vec(Hk))
             r_loc, c_loc = (np.array(t, int) for t in loc.J.get_triplet())
-            for k in range(n):
-                jac_r.append(off + k * ng + r_loc)
-                jac_c.append(s.vi[c_loc, k])
+            jac_r.append((off + np.arange(n)[:, None] * ng + r_loc).ravel())
+            jac_c.append(s.vi[c_loc, :].T.ravel())
             Lk = ca.reshape(lam_g[off:off + ng * n], ng, n)
             Hk = F_hess.map(n)(V, C, p, lam_f, Lk)
             hess_parts.append(ca.vec(Hk))
             a, b = (np.array(t, int) for t in loc.H.get_triplet())
-            for k in range(n):
-                ga, gb = s.vi[a, k], s.vi[b, k]
-                hess_r.append(np.minimum(ga, gb))  # upper triangle of the global Hessian
-                hess_c.append(np.maximum(ga, gb))
+            ga, gb = s.vi[a, :].T.ravel(), s.vi[b, :].T.ravel()
+            hess_r.append(np.minimum(ga, gb))  # upper triangle of the global Hessian
+            hess_c.append(np.maximum(ga, gb))
             off += ng * n
         cat = np.concatenate
-        self.g = ca.vertcat(*g_parts)
-        self.f = sum(f_parts[1:], f_parts[0])
         grad_all = ca.vertcat(*grad_parts)
         grad_rows_a = cat(grad_rows)
         A_grad = _scatter(grad_rows_a, nx, len(grad_rows_a))
@@ -205,11 +199,19 @@ class StageNLP:
 
     def reference(self) -> dict[str, ca.MX]:
         """The same NLP built from the SX stage functions only (for CasADi's own derivatives)."""
+        g, f = self._fg(self._fg_sx)
+        return {"x": self.x, "p": self.p, "f": f, "g": g}
+
+    def _gather(self, s: Stage) -> tuple[ca.MX, ca.DM]:
+        """The local variables (one column per instance) and constants of stage type ``s``."""
+        nv, n = s.vi.shape
+        return ca.reshape(self.x[s.vi.ravel(order="F").tolist()], nv, n), ca.DM(np.asarray(s.c, float).reshape(-1, n))
+
+    def _fg(self, fg: list[ca.Function]) -> tuple[ca.MX, ca.MX]:
+        """Constraints and objective of all instances from the stage functions ``fg`` (one per type)."""
         g_parts, f_parts = [], []
-        for i, s in enumerate(self.stages):
-            nv, n = s.vi.shape
-            V = ca.reshape(self.x[s.vi.ravel(order="F").tolist()], nv, n)
-            gk, fk = self._fg_sx[i].map(n)(V, ca.DM(np.asarray(s.c, float).reshape(-1, n)), self.p)
+        for F, s in zip(fg, self.stages):
+            gk, fk = F.map(s.n)(*self._gather(s), self.p)
             g_parts.append(ca.vec(gk))
             f_parts.append(ca.sum2(fk))
-        return {"x": self.x, "p": self.p, "f": sum(f_parts[1:], f_parts[0]), "g": ca.vertcat(*g_parts)}
+        return ca.vertcat(*g_parts), sum(f_parts[1:], f_parts[0])

@@ -306,9 +306,8 @@ _ROW = {k: i for i, k in enumerate(_OUT)}
 # each row is (expression, lower, upper, tag or one tag per column); Y holds _OUT rows at nodes (columns).
 
 
-#: Node limits on a single output, ``(output row, lower limit attribute of PressureOCP or a value, tag)``.
-#: Where the output is a fixed multiple of one state (engine speed, vehicle speed), the limit is a bound
-#: of that state's node variables instead of a constraint row (:func:`_state_bound`).
+#: Tags of the node limits on engine and vehicle speed.  Where the output is a fixed multiple of one state,
+#: the limit is a bound of that state's node variables instead of a constraint row (:func:`_state_bound`).
 _TAG_V = "vehicle speed >= 0"
 _TAG_ENGINE = "engine speed >= stall + margin"
 
