@@ -33,7 +33,7 @@ def test_governor_is_clipped_to_the_full_load_curve():
     assert governor_demand(e, w, 0.0) == pytest.approx(e.governor_gain * (e.speed_setpoint - w))
     # far below the request the demand exceeds full load: the torque is the full-load torque
     # (the combustion torque: with a drag map, full load plus the drag, so that the net is the data sheet's)
-    full = float(np.interp(w, e.full_load_speed, e.full_load_torque)) + float(drag_torque(e, NUMPY, w))
+    full = float(full_load_table(e).numeric(w)) + float(drag_torque(e, NUMPY, w))
     assert float(governor_torque(e, NUMPY, w, 1e3)) == pytest.approx(full)
     # above the request the demand is negative: no torque (a diesel does not motor)
     assert float(governor_torque(e, NUMPY, 1.5 * e.speed_setpoint, 0.0)) == 0.0

@@ -61,3 +61,32 @@ def test_a_long_table_pickles_without_its_interpolant():
 def test_long_tables_are_validated():
     with pytest.raises(ValueError, match="strictly increasing"):
         Table1D((*range(LONG_TABLE + 5), 3.0), tuple(range(LONG_TABLE + 6)))
+
+
+def test_rounded_corners_are_smooth_and_leave_the_straight_pieces():
+    t = Table1D((0.0, 1.0, 3.0, 4.0), (0.0, 2.0, 3.0, 0.0), corner=0.1)
+    exact = Table1D(t.x, t.y)
+    # at a breakpoint the curve moves by 3 ds eps / 16 (eps = corner x the shorter segment)
+    ds, eps = 0.5 - 2.0, 0.1 * 1.0
+    assert t.numeric(1.0) == pytest.approx(2.0 + 3.0 * ds * eps / 16, rel=1e-12)
+    # outside the blends it is the exact table, also beyond the ends
+    qs = np.array([-0.5, 0.0, 0.5, 0.85, 1.15, 2.0, 2.85, 3.15, 4.0, 4.5])
+    assert np.allclose(t.numeric(qs), exact.numeric(qs), rtol=0, atol=1e-12)
+    # value, slope and curvature continuous; the slope is the mean of the pieces' at the breakpoint
+    q = ca.SX.sym("q")
+    f = t(CASADI, q)
+    d1 = ca.Function("d1", [q], [ca.jacobian(f, q)])
+    d2 = ca.Function("d2", [q], [ca.hessian(f, q)[0]])
+    for edge in (1.0 - eps, 1.0 + eps, 3.0 - eps, 3.0 + eps):
+        assert abs(float(d1(edge + 1e-9)) - float(d1(edge - 1e-9))) < 1e-6
+        assert abs(float(d2(edge + 1e-9)) - float(d2(edge - 1e-9))) < 1e-6
+    assert float(d1(1.0)) == pytest.approx((2.0 + 0.5) / 2, rel=1e-9)
+    # numpy and CasADi evaluate the same expression
+    qs = np.linspace(-0.5, 4.5, 41)
+    fn = ca.Function("f", [q], [f])
+    assert np.allclose([float(fn(v)) for v in qs], t.numeric(qs), rtol=0, atol=1e-12)
+
+
+def test_corner_rounding_is_validated():
+    with pytest.raises(ValueError, match="corner"):
+        Table1D((0.0, 1.0, 2.0), (0.0, 1.0, 0.0), corner=0.8)

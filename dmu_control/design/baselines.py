@@ -42,6 +42,7 @@ from dmu_control.design.limits import (
 from dmu_control.design.problem import REG, Objective, Weights, dissipation_key, weights_of
 from dmu_control.design.results import summary
 from dmu_control.model.chain import FORWARD, NUMPY, STUCK
+from dmu_control.model.engine import full_load_table
 from dmu_control.model.powertrain import Drive, build_drive
 from dmu_control.model.schedule import PressureSchedule
 from dmu_control.sim.metrics import compute_metrics
@@ -78,7 +79,7 @@ def _lugs(drive: Drive, limits: EngagementLimits, res: SimulationResult, t_lock:
         return False
     e = drive.scenario.engine
     slip = res.t <= (t_lock if t_lock is not None else res.t[-1])
-    full = np.interp(res.y["n1"][slip], e.full_load_speed, e.full_load_torque)
+    full = full_load_table(e).numeric(res.y["n1"][slip])
     return bool(np.any(res.y["Mk"][slip] > (1.0 - limits.torque_reserve) * full))
 
 

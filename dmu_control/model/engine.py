@@ -27,6 +27,14 @@ from dmu_control.model.chain import NUMPY, Backend, Env, Table1D
 
 #: Name of the chain input carrying the governor's speed request, rad/s.
 SPEED_REQUEST = "w_set"
+#: Rounded corners of the full-load and drag curves (a share of the shorter segment beside each
+#: breakpoint, :class:`~dmu_control.model.table.Table1D`): a data sheet samples smooth curves at a few
+#: speeds, and the kinks of their linear interpolation, inside a collocation interval, stopped IPOPT
+#: (measured: a 55 t launch riding the torque reserve across the 700 rpm breakpoint hopped for 300
+#: iterations; with the corners rounded it converged in 60).  Outside the blends (+-10 % of a segment)
+#: the curves are the data sheet's; at a breakpoint they move by ``3/16 x slope change x corner x
+#: segment``: 2.5 N m of 1500 N m at 700 rpm on the shipped railcars.
+CURVE_CORNER = 0.1
 #: Speed over which the drag torque's direction changes sign through standstill, rad/s (so that a
 #: standing engine has no drag and the drag always opposes the motion).
 DRAG_SIGN_BAND = 1.0
@@ -34,7 +42,7 @@ DRAG_SIGN_BAND = 1.0
 
 def full_load_table(e: Engine) -> Table1D:
     """Full-load (brake) torque vs engine speed (rad/s) of the data sheet, held constant outside the table."""
-    return Table1D(tuple(e.full_load_speed), tuple(e.full_load_torque))
+    return Table1D(tuple(e.full_load_speed), tuple(e.full_load_torque), CURVE_CORNER)
 
 
 def stall_factor(e: Engine, bk: Backend, omega: Any) -> Any:
@@ -55,7 +63,7 @@ def drag_torque(e: Engine, bk: Backend, omega: Any) -> Any:
     if not e.drag_speed:
         return 0.0 * omega
     sign = bk.fmin(bk.fmax(omega / DRAG_SIGN_BAND, -1.0), 1.0)
-    return Table1D(tuple(e.drag_speed), tuple(e.drag_torque))(bk, bk.fabs(omega)) * sign
+    return Table1D(tuple(e.drag_speed), tuple(e.drag_torque), CURVE_CORNER)(bk, bk.fabs(omega)) * sign
 
 
 def combustion_limit(e: Engine, bk: Backend, omega: Any, idealised: bool = False) -> Any:

@@ -16,8 +16,19 @@ import numpy as np
 
 Backend = SimpleNamespace
 
+#: The numpy operations :meth:`Table1D.__call__` needs (the chain's full backend imports this module).
+_NUMPY_MIN = SimpleNamespace(name="numpy", fmin=np.minimum, fmax=np.maximum)
+
 #: Breakpoints above which a :class:`Table1D` is evaluated by an interpolant instead of a sum of ramps.
 LONG_TABLE = 64
+
+
+def _rounded_ramp(bk: Backend, d: Any, eps: float) -> Any:
+    """``max(d, 0)`` with its corner rounded over ``|d| < eps``: ``2 eps (s^3 - s^4 / 2)`` with
+    ``s = (d + eps) / (2 eps)`` clipped to [0, 1], plus ``max(d - eps, 0)``.  Value, slope and curvature
+    are continuous at ``d = +-eps`` (the slope is the smoothstep ``3 s^2 - 2 s^3``)."""
+    s = bk.fmin(bk.fmax((d + eps) / (2.0 * eps), 0.0), 1.0)
+    return 2.0 * eps * (s**3 - 0.5 * s**4) + bk.fmax(d - eps, 0.0)
 
 
 @dataclass(frozen=True)
@@ -36,14 +47,28 @@ class Table1D:
     ----------
     x, y : sequence of float
         Strictly increasing breakpoints and the values at them.
+    corner : float
+        Rounded corners (0: none, the exact piecewise-linear table; at most
+        0.5).  Each inner kink ``ds * max(q - x_i, 0)`` is blended over
+        ``|q - x_i| < eps``, ``eps = corner * (the shorter neighbouring
+        segment)``, by the quartic of :func:`_rounded_ramp`: twice continuously
+        differentiable, the exact table outside the blends, ``3 ds eps / 16``
+        off at the breakpoint itself.  For curves a data sheet samples at a few speeds
+        (an engine's full-load and drag torque): their kinks are an artefact
+        of the linear interpolation, and inside a collocation interval they
+        stall the optimiser's Newton method (:mod:`dmu_control.model.engine`).
+        Ignored by long tables.
     """
 
     x: tuple[float, ...]
     y: tuple[float, ...]
+    corner: float = 0.0
 
     def __post_init__(self) -> None:
         if len(self.x) != len(self.y) or len(self.x) < 1:
             raise ValueError("table needs equally many x and y values (at least one)")
+        if not 0.0 <= self.corner <= 0.5:
+            raise ValueError("table corner rounding must lie in [0, 0.5]")
         if len(self.x) > LONG_TABLE:
             if not np.all(np.diff(np.asarray(self.x, dtype=float)) > 0):
                 raise ValueError("table breakpoints must be strictly increasing")
@@ -87,7 +112,11 @@ class Table1D:
         out = y[0] + slopes[0] * (qc - x[0])
         for i in range(1, len(slopes)):
             ds = slopes[i] - slopes[i - 1]
-            if ds != 0.0:
+            if ds == 0.0:
+                continue
+            if self.corner > 0.0:
+                out = out + ds * _rounded_ramp(bk, qc - x[i], self.corner * min(x[i] - x[i - 1], x[i + 1] - x[i]))
+            else:
                 out = out + ds * bk.fmax(qc - x[i], 0.0)
         return out
 
@@ -105,7 +134,9 @@ class Table1D:
         return y[i] + (y[i + 1] - y[i]) / (x[i + 1] - x[i]) * (q - x[i])
 
     def numeric(self, q: float | np.ndarray) -> float | np.ndarray:
-        """Evaluate with numpy (same as ``np.interp`` inside the range)."""
+        """Evaluate with numpy (``np.interp`` inside the range when the corners are not rounded)."""
+        if self.corner > 0.0 and 2 < len(self.x) <= LONG_TABLE:
+            return self(_NUMPY_MIN, np.asarray(q, dtype=float))
         return np.interp(q, self.x, self.y)
 
 
