@@ -62,8 +62,14 @@ def test_metrics_keys_and_values(lamellar):
     assert m["min_engine_speed_rpm"] == pytest.approx(np.min(y["n1"]) / RPM, rel=1e-12)
     assert m["max_abs_dphi_rad"] == pytest.approx(np.max(np.abs(y["dphi"])), rel=1e-12)
     assert m["peak_abs_accel_m_s2"] == pytest.approx(np.max(np.abs(y["a"])), rel=1e-12)
-    assert m["peak_abs_jerk_m_s3"] == pytest.approx(np.max(np.abs(y["jerk"])), rel=1e-12)
-    rms = math.sqrt(np.trapezoid(y["jerk"] ** 2, t) / (t[-1] - t[0]))
+    # the jerk metrics' window: up to the lock-up plus the settle window (the end sample interpolated)
+    t1 = m["lockup_time_s"] + res.plant.scenario.optimization.settle_time
+    assert m["jerk_window_end_s"] == pytest.approx(t1) and t1 < t[-1]
+    inside = t <= t1
+    tw = np.append(t[inside], t1)
+    jw = np.append(y["jerk"][inside], np.interp(t1, t, y["jerk"]))
+    assert m["peak_abs_jerk_m_s3"] == pytest.approx(np.max(np.abs(jw)), rel=1e-12)
+    rms = math.sqrt(np.trapezoid(jw**2, tw) / t1)
     assert m["rms_jerk_m_s3"] == pytest.approx(rms, rel=1e-9)
     assert 0 < m["rms_jerk_m_s3"] < m["peak_abs_jerk_m_s3"]
     assert m["slip_energy_J"] == pytest.approx(np.trapezoid(y["P_slip"], t), rel=1e-3)

@@ -303,3 +303,17 @@ def test_energy_balance_in_other_gears(gear):
     res = Simulator(build_drive(sc, "lamellar", gear=gear)).run(3.0)
     assert energy_balance(res)["rel_error"] <= 1e-6
     assert res.drive.gear == gear
+
+
+def test_a_longer_run_reproduces_a_shorter_one():
+    # the integrator calls do not depend on where the run stops, so the samples the runs share, and the
+    # metrics of a common window, are the same to the last digit
+    sc = shipped("railcar_laden")
+    runs = [Simulator(build_drive(sc, "lamellar")).run(T) for T in (5.3, 6.0, 9.0)]
+    n = len(runs[0].t)
+    for r in runs[1:]:
+        assert np.array_equal(r.t[:n], runs[0].t) and np.array_equal(r.y["jerk"][:n], runs[0].y["jerk"])
+    ms = [compute_metrics(r) for r in runs]
+    assert ms[0]["lockup_time_s"] + sc.optimization.settle_time < 5.3
+    for k in ("lockup_time_s", "peak_abs_jerk_m_s3", "rms_jerk_m_s3", "passenger_rms_jerk_m_s3", "slip_energy_J"):
+        assert ms[1][k] == ms[0][k] and ms[2][k] == ms[0][k], k

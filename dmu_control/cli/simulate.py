@@ -28,7 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gear", type=int, default=None, help="gear (1-based; default the scenario's)")
     p.add_argument("--pressure", metavar="FILE.csv", default=None,
                    help="commanded pressure schedule, columns t_s,p_bar (default the scenario's)")
-    p.add_argument("--t-end", type=positive_float("--t-end"), default=None, help="simulated time, s")
+    p.add_argument("--t-end", type=positive_float("--t-end"), default=None,
+                   help="simulated time, s (default simulation.t_end, or the --pressure schedule's length when "
+                        "longer)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.set_defaults(func=run)
@@ -53,8 +55,14 @@ def run(args: argparse.Namespace) -> int:
     if args.pressure:
         schedule = read_csv(args.pressure, sc.clutch.max_pressure if sc.clutch else None)
     drive = build_drive(sc, args.clutch, schedule=schedule)
+    t_end = args.t_end
+    if t_end is None and schedule is not None and schedule.t_s[-1] > sc.simulation.t_end:
+        # a schedule's own length: an exported optimum ends after its lock-up and settle window
+        t_end = float(schedule.t_s[-1])
+        args.t_end = t_end
+        check_t_end(args, sc)
     progress(args, f"simulating {sc.name}, {args.clutch} clutch, gear {drive.gear}")
-    res = Simulator(drive).run(args.t_end)
+    res = Simulator(drive).run(t_end)
     metrics = compute_metrics(res)
     from dmu_control.studies.compare import verdict, warn  # a stalled or infeasible start-up says so on stderr
 

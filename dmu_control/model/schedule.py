@@ -248,11 +248,26 @@ def _first_bad_row(t: np.ndarray, pb: np.ndarray, w: np.ndarray | None,
     return best
 
 
+def as_exported(s: PressureSchedule) -> PressureSchedule:
+    """The schedule exactly as :func:`read_csv` reads back its :func:`to_csv_text` (the unit conversions
+    to bar and rpm and back can move a value by an ulp, which an event-exact simulation can tell): what a
+    replay of an exported schedule must simulate."""
+    p = np.asarray(s.p_pa, dtype=float) / BAR * BAR
+    w = None if s.w_set is None else tuple((np.asarray(s.w_set, dtype=float) / RPM * RPM).tolist())
+    return PressureSchedule(tuple(float(v) for v in s.t_s), tuple(p.tolist()), w)
+
+
+def _num(v: float) -> str:
+    return repr(float(v))
+
+
 def to_csv_text(s: PressureSchedule) -> str:
-    """The schedule as ``t_s,p_bar[,n_set_rpm]`` CSV text (round-trips through :func:`read_csv`)."""
+    """The schedule as ``t_s,p_bar[,n_set_rpm]`` CSV text (round-trips through :func:`read_csv`: each value
+    in its shortest exact form, so that a simulation of the file is a simulation of this schedule, to the
+    last digit of the unit conversion)."""
     if s.w_set is not None:
-        lines = ["t_s,p_bar,n_set_rpm"] + [f"{t:.9g},{p / BAR:.9g},{w / RPM:.9g}"
+        lines = ["t_s,p_bar,n_set_rpm"] + [f"{_num(t)},{_num(p / BAR)},{_num(w / RPM)}"
                                            for t, p, w in zip(s.t_s, s.p_pa, s.w_set)]
         return "\n".join(lines) + "\n"
-    lines = ["t_s,p_bar"] + [f"{t:.9g},{p / BAR:.9g}" for t, p in zip(s.t_s, s.p_pa)]
+    lines = ["t_s,p_bar"] + [f"{_num(t)},{_num(p / BAR)}" for t, p in zip(s.t_s, s.p_pa)]
     return "\n".join(lines) + "\n"

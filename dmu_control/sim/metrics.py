@@ -18,6 +18,15 @@ of ``comfort.jerk_filter_window`` (1 s): ``(a(t) - a(t - T)) / T``, the change
 of acceleration a standing passenger has to follow over about the time he
 needs to shift his weight (the practice of judging carbody accelerations over
 1 s windows, docs/parameters.md).
+
+The jerk metrics of an engagement (``peak_abs_jerk_m_s3``, ``rms_jerk_m_s3``
+and their ``passenger_*`` counterparts) have one window, wherever they are
+computed: from the start to the lock-up plus ``optimization.settle_time``
+(0.5 s by default; the window the optimiser's cost and its replay cover),
+the whole run when the clutch does not lock up or the run ends earlier
+(``jerk_window_end_s``).  So a schedule's ``schedule.json``, its
+``comparison.json`` case and ``simulate --pressure`` agree however long
+each run is.
 """
 
 from __future__ import annotations
@@ -45,6 +54,8 @@ METRIC_KEYS: tuple[str, ...] = (
 )
 #: Default moving-average window of the filtered passenger jerk, s (``comfort.jerk_filter_window``).
 JERK_FILTER_WINDOW = 1.0
+#: Window after lock-up of the jerk metrics, s, when the scenario has no ``optimization.settle_time``.
+JERK_WINDOW_AFTER_LOCKUP = 0.5
 #: Speed below which an engine counts as turning backwards, rad/s (integrator noise at a start from rest
 #: stays many orders of magnitude below it).
 BACKWARDS = -1.0e-6
@@ -125,6 +136,24 @@ def _series(res: SimulationResult, roles: dict[str, str], role: str) -> np.ndarr
 
 def _peak(y: np.ndarray | None) -> float | None:
     return None if y is None else float(np.max(np.abs(y)))
+
+
+def jerk_window_end(res: SimulationResult, lockup: float | None) -> float:
+    """End of the jerk metrics' window, s: lock-up plus the settle window, at most the run's end."""
+    opt = getattr(getattr(res.plant, "scenario", None), "optimization", None)
+    after = float(getattr(opt, "settle_time", JERK_WINDOW_AFTER_LOCKUP))
+    end = float(res.t[-1])
+    return end if lockup is None else min(end, lockup + after)
+
+
+def _window(t: np.ndarray, y: np.ndarray | None, t1: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """The samples up to ``t1``, with one interpolated at ``t1`` when it falls between two."""
+    if y is None or t1 >= t[-1]:
+        return t, y
+    k = int(np.searchsorted(t, t1, side="right"))
+    if t[k - 1] == t1:
+        return t[:k], y[:k]
+    return np.append(t[:k], t1), np.append(y[:k], np.interp(t1, t[k - 1:k + 1], y[k - 1:k + 1]))
 
 
 def _rms(t: np.ndarray, y: np.ndarray | None) -> float | None:
@@ -237,13 +266,14 @@ def _thermal(res: SimulationResult, roles: dict[str, str], slip_energy: float) -
     return out
 
 
-def _passenger(res: SimulationResult, roles: dict[str, str]) -> dict[str, Any]:
+def _passenger(res: SimulationResult, roles: dict[str, str], t1: float) -> dict[str, Any]:
     a, j = _series(res, roles, "passenger_acceleration"), _series(res, roles, "passenger_jerk")
     comfort = getattr(getattr(res.plant, "scenario", None), "comfort", None)
     window = comfort.jerk_filter_window if comfort is not None else JERK_FILTER_WINDOW
+    tw, jw = _window(res.t, j, t1)
     return {
-        "passenger_peak_abs_jerk_m_s3": _peak(j),
-        "passenger_rms_jerk_m_s3": _rms(res.t, j),
+        "passenger_peak_abs_jerk_m_s3": _peak(jw),
+        "passenger_rms_jerk_m_s3": _rms(tw, jw),
         "passenger_peak_abs_accel_m_s2": _peak(a),
         "passenger_filtered_peak_abs_jerk_m_s3": None if a is None else _peak(filtered_jerk(res.t, a, window)),
         "jerk_filter_window_s": None if a is None else window,
@@ -290,11 +320,14 @@ def compute_metrics(res: SimulationResult) -> dict[str, Any]:
     w1, v = _series(res, roles, "engine_speed"), _series(res, roles, "vehicle_speed")
     eb = energy_balance(res)
     slip_energy = float(eb["slip_energy_J"])
+    t1 = jerk_window_end(res, lock)
+    tw, jw = _window(t, jerk, t1)
     out: dict[str, Any] = {
         "lockup_time_s": lock,
         "equilibrium_time_s": _equilibrium(res, roles),
-        "peak_abs_jerk_m_s3": _peak(jerk),
-        "rms_jerk_m_s3": _rms(t, jerk),
+        "peak_abs_jerk_m_s3": _peak(jw),
+        "rms_jerk_m_s3": _rms(tw, jw),
+        "jerk_window_end_s": t1,
         "peak_abs_accel_m_s2": _peak(a),
         "accel_step_at_lockup_m_s2": None if a is None else abs(accel_step_at(res, lock, roles["acceleration"])),
         "slip_energy_J": slip_energy,
@@ -304,7 +337,7 @@ def compute_metrics(res: SimulationResult) -> dict[str, Any]:
         "peak_abs_clutch_torque_Nm": _peak(_series(res, roles, "clutch_torque")),
         "peak_traction_N": _peak(_series(res, roles, "traction_force")),
     }
-    out.update(_passenger(res, roles))
+    out.update(_passenger(res, roles, t1))
     extras = _vehicle_extras(res, roles)
     stall = extras.pop("stall_event")
     out.update(extras)

@@ -455,8 +455,11 @@ class Simulator:
             xf, dq = m.step()(st.t, st.x, H, self._uh, self._w)
             return np.array([st.t + H]), xf[:, None], dq[:, None], False
         n_left = max(1, math.floor((t_stop - st.t) / h + 1e-9))
-        # a short rest is taken in the same call (a restart costs more than the extra length)
-        rest = n_left <= 2 * st.n_len and not st.aimed and self.adaptive
+        # a short rest up to a kink, a sample or a discontinuity is taken in the same call (a restart costs
+        # more than the extra length); not up to t_end: the calls, and so the solution, must not depend on
+        # where the run stops (a longer run of the same schedule reproduces a shorter one, and the metrics
+        # of their common window agree to the last digits)
+        rest = n_left <= 2 * st.n_len and not st.aimed and self.adaptive and t_stop < st.t_end
         T, X, dQ = m.chunk(min(n_left if rest else st.n_len, self.K_max))(st.t, st.x, self._uh, self._w)
         keep = T <= t_stop + 1e-9 * h  # samples past the stop are discarded, never relabelled
         return T[keep], X[:, keep], dQ[:, keep], True
