@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import argparse
 
-from dmu_control.cli._common import add_scenario_arg, check_out, load_scenario, nonneg_float, positive_float, progress
+from dmu_control.cli._common import (
+    add_scenario_arg,
+    bounded_int,
+    check_out,
+    load_scenario,
+    nonneg_float,
+    positive_float,
+    progress,
+)
+from dmu_control.core.limits import MAX_ENGAGEMENT_TIME_S, MAX_OCP_INTERVALS
 
 ORDER = 40
 
@@ -14,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                         "schedule.csv, schedule.json, figures")
     add_scenario_arg(p)
     p.add_argument("--gear", type=int, default=None, help="gear (1-based; default the scenario's)")
-    p.add_argument("--N", type=int, default=None, metavar="N",
+    p.add_argument("--N", type=bounded_int("--N", 6, MAX_OCP_INTERVALS), default=None, metavar="N",
                    help="control intervals of the slip phase (default optimization.intervals)")
     p.add_argument("--w-jerk", type=nonneg_float("--w-jerk"), default=None,
                    help="weight of the jerk^2 integral, per m^2/s^5 (default optimization.w_jerk)")
@@ -22,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="weight of the slip energy, per kJ (default optimization.w_energy)")
     p.add_argument("--w-time", type=nonneg_float("--w-time"), default=None,
                    help="weight of the engagement time, per s (default optimization.w_time)")
-    p.add_argument("--t-max", type=positive_float("--t-max"), default=None,
+    p.add_argument("--t-max", type=positive_float("--t-max", MAX_ENGAGEMENT_TIME_S), default=None,
                    help="longest engagement time T_max, s (default optimization.t_max)")
     p.add_argument("--solver", choices=("ipopt", "fatrop"), default=None,
                    help="NLP solver (default optimization.solver)")
@@ -34,7 +43,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_out(args)
-    from dmu_control.core.errors import InputError
     from dmu_control.core.output import csv_text, staged_output
     from dmu_control.design.baselines import best_ramp
     from dmu_control.design.ocp import optimize_schedule, weights_of
@@ -44,8 +52,6 @@ def run(args: argparse.Namespace) -> int:
     from dmu_control.report.ocp_figures import jerk_figure, pressure_figure, slip_power_figure, speeds_figure
 
     sc = load_scenario(args)
-    if args.N is not None and args.N < 6:
-        raise InputError("command line", "--N", f"needs at least 6 intervals, got {args.N}")
     w = weights_of(sc, args.w_jerk, args.w_energy, args.w_time)
     progress(args, f"optimising {sc.name}, gear {args.gear or sc.gearbox.gear} ({w.as_dict()})")
     opt = optimize_schedule(sc, args.gear, N=args.N, weights=w, t_max=args.t_max, solver=args.solver)

@@ -526,8 +526,18 @@ def _check_settings(sc: Scenario) -> None:
         raise ScenarioError(src, key, problem)
     if not 1e-14 <= sc.simulation.rtol <= 1e-3:
         raise ScenarioError(src, "simulation.rtol", "must lie in 1e-14 .. 1e-3")
-    if sc.optimization is not None and not 1 <= sc.optimization.collocation_degree <= 5:
-        raise ScenarioError(src, "optimization.collocation_degree", "must lie in 1 .. 5")
+    if sc.optimization is not None:
+        o = sc.optimization
+        if not 1 <= o.collocation_degree <= 5:
+            raise ScenarioError(src, "optimization.collocation_degree", "must lie in 1 .. 5")
+        for key in ("t_max", "settle_time"):
+            if getattr(o, key) > limits.MAX_ENGAGEMENT_TIME_S:
+                raise ScenarioError(src, f"optimization.{key}", f"{getattr(o, key):g} s is longer than the "
+                                    f"{limits.MAX_ENGAGEMENT_TIME_S:g} s an engagement may take")
+        for key in ("intervals", "settle_intervals"):
+            if getattr(o, key) > limits.MAX_OCP_INTERVALS:
+                raise ScenarioError(src, f"optimization.{key}", f"{getattr(o, key)} is more than the "
+                                    f"{limits.MAX_OCP_INTERVALS} intervals an optimisation may use")
 
 
 def _check_physics(sc: Scenario) -> None:

@@ -33,6 +33,16 @@ MAX_SWEEP_POINTS = 10_000
 MAX_SWEEP_TASKS = 20_000
 #: Sampled vehicles of a robustness study (about 0.4 s of CPU each).
 MAX_ROBUSTNESS_SAMPLES = 10_000
+#: Longest engagement-time limit ``t_max`` of an optimisation, s.  No launch clutch is rated to slip for
+#: a minute (clutch makers rate seconds, and the slip energy grows with every second of it); above this
+#: the OCP's guess simulation and the advice search would grow without use.
+MAX_ENGAGEMENT_TIME_S = 60.0
+#: Collocation intervals of the slip phase (``--N``, ``optimization.intervals``) and of the settle window:
+#: about 2.5 MB and 25 ms of IPOPT per iteration per 100 intervals; beyond 2000 the mesh is finer than
+#: the 2 ms sample grid the replay compares it on.
+MAX_OCP_INTERVALS = 2000
+#: Points of a Pareto front (each one an optimisation and a replay, about 1-3 s).
+MAX_PARETO_POINTS = 400
 #: Frequency points of a Bode diagram.
 MAX_FREQUENCY_POINTS = 100_000
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -34,7 +34,8 @@ import casadi as ca
 import numpy as np
 
 from dmu_control.config.scenario import Scenario
-from dmu_control.core.errors import InfeasibleDesign, ModelError
+from dmu_control.core import limits
+from dmu_control.core.errors import InfeasibleDesign, InputError, ModelError
 from dmu_control.core.units import BAR, RPM
 from dmu_control.design.baselines import guess_ramp, ramp_grid
 from dmu_control.design.limits import (
@@ -59,16 +60,16 @@ from dmu_control.design.results import SUMMARY_KEYS, OptimalSchedule, ReplayMism
 from dmu_control.design.solvers import SOLVERS, OptionValue, SolverName, SolverSet
 from dmu_control.design.stage_order import StageOrder
 from dmu_control.design.stages import StageNLP
-from dmu_control.design.transcription import DecisionLayout, Transcription
+from dmu_control.design.transcription import E_SC, DecisionLayout, Transcription
 from dmu_control.model.powertrain import build_drive
-from dmu_control.model.schedule import PressureSchedule
+from dmu_control.model.schedule import PressureSchedule, as_exported
 from dmu_control.sim.metrics import compute_metrics
 from dmu_control.sim.simulate import SimulationResult, Simulator
 
 __all__ = [
     "SOLVERS", "SUMMARY_KEYS", "OptimalSchedule", "PressureOCP", "ReplayMismatch", "Solution", "SolverName",
     "Weights", "breakaway_pressure", "check_replay", "finish", "hold_pressure", "min_engine_speed",
-    "optimize_schedule", "pareto_front", "replay", "settings", "slip_energy_limit", "summary", "weights_of",
+    "optimize_schedule", "replay", "settings", "slip_energy_limit", "summary", "weights_of",
 ]
 
 _KJ = 1e3
@@ -88,6 +89,15 @@ def _user_options(sc: Scenario, solver_options: Mapping[str, OptionValue] | None
         opts[k] = v
         origins[k] = ("solver_options", k)
     return opts, origins
+
+
+def _check_size(sc: Scenario, N: int | None, t_max: float | None) -> None:
+    """Refuse, before anything is allocated, a problem larger than the documented limits
+    (:mod:`dmu_control.core.limits`): the scenario's are checked when it is read, these are the API's."""
+    if N is not None and not 1 <= int(N) <= limits.MAX_OCP_INTERVALS:
+        raise InputError(sc.source, "N", f"{N} intervals: must lie in 1 .. {limits.MAX_OCP_INTERVALS}")
+    if t_max is not None and not 0.0 < float(t_max) <= limits.MAX_ENGAGEMENT_TIME_S:
+        raise InputError(sc.source, "t_max", f"{t_max:g} s: must lie in (0, {limits.MAX_ENGAGEMENT_TIME_S:g}] s")
 
 
 class PressureOCP:
@@ -136,6 +146,7 @@ class PressureOCP:
                  solver_options: Mapping[str, OptionValue] | None = None) -> None:
         t_build = time.perf_counter()
         o = settings(sc)
+        _check_size(sc, N, t_max)
         self.sc = sc
         self.drive = build_drive(sc, "lamellar", gear)
         self.gear = self.drive.gear
@@ -234,7 +245,8 @@ class PressureOCP:
         return args
 
     def solve(self, weights: Weights, w0: np.ndarray | None = None, lam_x0: np.ndarray | None = None,
-              lam_g0: np.ndarray | None = None, robust: bool = False, t_max: float | None = None) -> Solution:
+              lam_g0: np.ndarray | None = None, robust: bool = False, t_max: float | None = None,
+              energy_limit: float | None = None) -> Solution:
         """Solve; a warm start (primal and dual) when constraint multipliers of this NLP are given.
 
         Parameters
@@ -250,6 +262,9 @@ class PressureOCP:
         t_max : float, optional
             Solve with this engagement-time limit instead of the problem's (a homotopy step: only the
             bounds change, the NLP is the same).
+        energy_limit : float, optional
+            Solve with this slip-energy limit, J, instead of the problem's (a bound too: the
+            epsilon-constraints of :func:`dmu_control.design.pareto.pareto_study`).
 
         Returns
         -------
@@ -262,8 +277,8 @@ class PressureOCP:
             w0 = self.initial_guess()
         t_guess = time.perf_counter() - t_guess
         args = self._args(w0, weights, lam_x0, lam_g0, warm)
-        if t_max is not None:
-            self._relax_t_max(args, float(t_max))
+        if t_max is not None or energy_limit is not None:
+            self._rebound(args, t_max, energy_limit)
         r, st, dt = self.solvers.call(start, args)
         w, lam_x = r["x"], r["lam_x"]
         if self.ordering is not None:
@@ -278,15 +293,20 @@ class PressureOCP:
                         usable=usable, violation=viol, iterations=int(st.get("iter_count", -1)), solve_time_s=dt,
                         t_wall_solver_s=float(st.get("t_wall_total", dt) or dt), warm=warm, guess_time_s=t_guess)
 
-    def _relax_t_max(self, args: dict[str, Any], t_max: float) -> None:
-        """Replace the engagement-time limit in the bounds of ``args`` (block layout only)."""
+    def _rebound(self, args: dict[str, Any], t_max: float | None, energy_limit: float | None) -> None:
+        """Replace the engagement-time and/or slip-energy limit in the bounds of ``args`` (block layout
+        only)."""
         if self.ordering is not None:
-            raise ModelError("a t_max homotopy step needs the block ordering (IPOPT)")
+            raise ModelError("changing t_max or the slip-energy limit of a built problem needs the block "
+                             "ordering (IPOPT)")
         ubx, ubg = np.array(args["ubx"], float), np.array(args["ubg"], float)
-        t_slip = max(t_max - self.limits.dead_time, 1e-3)  # the OCP's clock is the valve's
-        ubx[self.layout.durations()] = t_slip
-        rows = [i for i, tag in enumerate(self.g_tags) if tag == TAG_ENGAGEMENT]
-        ubg[rows] = t_slip
+        if t_max is not None:
+            t_slip = max(float(t_max) - self.limits.dead_time, 1e-3)  # the OCP's clock is the valve's
+            ubx[self.layout.durations()] = t_slip
+            rows = [i for i, tag in enumerate(self.g_tags) if tag == TAG_ENGAGEMENT]
+            ubg[rows] = t_slip
+        if energy_limit is not None:
+            ubx[self.layout.index("E", 0, np.arange(self.N + 1))] = float(energy_limit) / E_SC
         args.update(ubx=ubx, ubg=ubg)
 
     # -- post-processing ------------------------------------------------------------
@@ -358,13 +378,15 @@ class PressureOCP:
 
     def schedule(self, w: np.ndarray) -> PressureSchedule:
         """The exported commands: the nodes of the slip phase and of the settle window, then the continuation
-        (:meth:`EngagementLimits.continued`); with the engine-speed request when it is optimised."""
+        (:meth:`EngagementLimits.continued`); with the engine-speed request when it is optimised.  As
+        ``schedule.csv`` reads back (:func:`~dmu_control.model.schedule.as_exported`): the replay simulates
+        what is exported."""
         d = self.unpack(w)
         i = self.problem.coords.i_cmd
         t = np.concatenate([d["t1"], d["T"] + self.transcription.h2 * np.arange(1, self.N2 + 1)])
         Z = np.column_stack([d["Z1"], d["Z2"]])
         w_set = Z[i + 1] if len(self.problem.commands) > 1 else None
-        return _synchronised(self.limits.continued(t, Z[i], w_set), self.limits.dead_time)
+        return as_exported(_synchronised(self.limits.continued(t, Z[i], w_set), self.limits.dead_time))
 
 
 # --------------------------------------------------------------------------
@@ -475,7 +497,9 @@ def finish(ocp: PressureOCP, sol: Solution, weights: Weights, *, validate: bool 
     lim = ocp.limits
     pred = ocp.predicted_metrics(w)
     sched = ocp.schedule(w)
-    res = replay(ocp.sc, ocp.gear, sched, pred["engagement_time_s"] + lim.settle_time)
+    # the replay covers the jerk metrics' window (the replayed lock-up plus the settle window) also when it
+    # locks up up to an interval later than predicted
+    res = replay(ocp.sc, ocp.gear, sched, pred["engagement_time_s"] + lim.settle_time + 2.0 * pred["max_interval_s"])
     full = compute_metrics(res)
     val = check_replay(ocp, pred, res, full)
     stats = {"status": sol.status, "success": sol.success, "solver": ocp.solver_name, "N": ocp.N,
@@ -545,7 +569,8 @@ def _verified_advice(sc: Scenario, gear: int | None, N: int | None, weights: Wei
             return False
         return True
 
-    shortest = _shortest_engagement(sc, g, N, max(ADVICE_T_MAX, 2.0 * t_max), solver_options, energy_limit)
+    t_hi = min(max(ADVICE_T_MAX, 2.0 * t_max), limits.MAX_ENGAGEMENT_TIME_S)
+    shortest = _shortest_engagement(sc, g, N, t_hi, solver_options, energy_limit)
     if shortest is not None:
         t_min, seed = shortest[0], _Seed.primal(shortest[1])  # the time optimum is feasible for any t >= t_min
         for factor in (1.02, 1.1, 1.25):
@@ -670,45 +695,3 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
         raise ModelError(f"{sc.name}: the NLP solver stopped without an optimum ({sol.status}, "
                          f"{sol.iterations} iterations)")
     return finish(ocp, sol, weights, validate=validate, attempts=attempts)
-
-
-def pareto_front(sc: Scenario, gear: int | None = None, *, n_points: int = 12, N: int | None = None,
-                 w_energy: Sequence[float] | None = None, t_max: float | None = None, solver: str | None = None,
-                 progress: Callable[[int, int], None] | None = None,
-                 rejected: list[dict[str, Any]] | None = None,
-                 warm: OptimalSchedule | _Seed | None = None,
-                 solver_options: Mapping[str, OptionValue] | None = None) -> list[OptimalSchedule]:
-    """Jerk vs slip-energy trade-off: a warm-started sweep of ``w_energy`` at ``w_jerk = 1``.
-
-    Every point is replay-validated.  A point whose replay does not confirm
-    it raises :class:`ReplayMismatch`, unless a list ``rejected`` is given:
-    then it is recorded there (weight and reason) and left out of the front.
-    Points are returned in increasing ``w_energy``.  ``warm``, an optimum of
-    the same problem size (e.g. at the default weights), warm-starts the first
-    point too, which saves its cold solve.  ``solver_options`` as for
-    :func:`optimize_schedule` (one problem is built for all points).
-    """
-    if w_energy is None:
-        w_energy = list(np.geomspace(1e-3, 0.3, n_points))
-    ws = sorted(float(v) for v in w_energy)
-    ocp = PressureOCP(sc, gear, N=N, t_max=t_max, solver=solver, solver_options=solver_options)
-    # start where the default weights are (a well-tried problem), then continue warm both ways
-    w_def = weights_of(sc).w_energy
-    i0 = int(np.argmin([abs(math.log(max(v, 1e-12) / max(w_def, 1e-12))) for v in ws]))
-    res: dict[int, OptimalSchedule] = {}
-    done = 0
-    for order in (range(i0, len(ws)), range(i0 - 1, -1, -1)):
-        prev = res.get(i0, warm) if order.start == i0 - 1 else warm
-        for i in order:
-            try:
-                cur = optimize_schedule(sc, weights=Weights(1.0, ws[i], 0.0), ocp=ocp, warm=prev)
-            except (ReplayMismatch, ModelError) as exc:
-                if rejected is None:
-                    raise
-                rejected.append({"w_energy": ws[i], "reason": str(exc)})
-            else:
-                res[i] = prev = cur
-            done += 1
-            if progress is not None:
-                progress(done, len(ws))
-    return [res[i] for i in range(len(ws)) if i in res]

@@ -73,13 +73,21 @@ PARETO_COLUMNS: tuple[str, ...] = (
     "ocp_slip_energy_J", "ocp_peak_abs_jerk_m_s3", "ocp_rms_jerk_m_s3", "replay_slip_energy_J",
     "replay_peak_abs_jerk_m_s3", "replay_rms_jerk_m_s3", "replay_accel_step_at_lockup_m_s2",
     "replay_min_engine_speed_rpm", "slip_energy_rel_error", "lockup_time_error_s",
+    # the passengers' jerk (the OCP's jerk objective), the third weight and an epsilon front's bounds
+    "replay_passenger_rms_jerk_m_s3", "replay_passenger_peak_abs_jerk_m_s3", "replay_engagement_time_s", "w_time",
+    "bound_slip_energy_J", "bound_engagement_time_s",
 )
 
 
-def pareto_rows(front: list, weights: list[float]) -> list[dict[str, Any]]:
-    """One ``pareto.csv`` row per point of a :func:`dmu_control.design.ocp.pareto_front`."""
+def pareto_rows(front: list, weights: list[float] | None = None,
+                bounds: list[dict[str, float]] | None = None) -> list[dict[str, Any]]:
+    """One ``pareto.csv`` row per point: the schedules of a weight sweep
+    (:func:`dmu_control.design.pareto.pareto_front`, with its ``w_energy`` values) or of an epsilon front
+    (:func:`~dmu_control.design.pareto.pareto_study`, with each point's bounds ``{"energy": J, "time": s}``)."""
     rows = []
-    for i, (opt, we) in enumerate(zip(front, weights)):
+    weights = weights if weights is not None else [opt.weights.w_energy for opt in front]
+    bounds = bounds if bounds is not None else [{} for _ in front]
+    for i, (opt, we, b) in enumerate(zip(front, weights, bounds)):
         st, m, r, v = opt.stats, opt.metrics, opt.replay, opt.validation
         rows.append({
             "point": i, "w_jerk": opt.weights.w_jerk, "w_energy": we, "status": st["status"],
@@ -91,5 +99,9 @@ def pareto_rows(front: list, weights: list[float]) -> list[dict[str, Any]]:
             "replay_accel_step_at_lockup_m_s2": r["accel_step_at_lockup_m_s2"],
             "replay_min_engine_speed_rpm": r["min_engine_speed_rpm"],
             "slip_energy_rel_error": v["slip_energy_rel_error"], "lockup_time_error_s": v["lockup_time_error_s"],
+            "replay_passenger_rms_jerk_m_s3": r["passenger_rms_jerk_m_s3"],
+            "replay_passenger_peak_abs_jerk_m_s3": r["passenger_peak_abs_jerk_m_s3"],
+            "replay_engagement_time_s": r["engagement_time_s"], "w_time": opt.weights.w_time,
+            "bound_slip_energy_J": b.get("energy"), "bound_engagement_time_s": b.get("time"),
         })
     return rows

@@ -43,16 +43,16 @@ class ReportSettings:
 
     quick: bool = False
     ocp_N: int | None = None  # None: the scenario's optimization.intervals
-    # the report's front: 10 points (w_energy 1e-3..0.1 per kJ, the default weight among them) warm-started
-    # from the optimum, each replay-validated (~10 s since the OCP solves in 10-20 iterations)
-    pareto_points: int = 10
+    # the report's front: jerk, slip energy and engagement time on a 3 x 3 grid of bounds (epsilon-constraint,
+    # each point warm-started from its neighbour and replay-validated)
+    pareto_points: int = 9
     robustness_samples: int = 24
     workers: int = 2
     decimate: int = 5  # keep every n-th sample in the report's CSVs (events always kept)
 
     @classmethod
     def reduced(cls) -> ReportSettings:
-        return cls(quick=True, ocp_N=40, pareto_points=3, robustness_samples=4, workers=1, decimate=10)
+        return cls(quick=True, ocp_N=40, pareto_points=4, robustness_samples=4, workers=1, decimate=10)
 
 
 def _nolog(msg: str) -> None:

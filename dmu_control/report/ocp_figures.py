@@ -106,3 +106,52 @@ def pareto_figure(rows: Sequence[dict[str, Any]], ramp: dict[str, Any] | None = 
         ax.legend(loc="best")
         fig.tight_layout()
     return fig
+
+
+#: How each objective of a front is plotted: ``pareto.csv`` column, scale, axis label.
+_AXES = {"jerk": ("replay_passenger_rms_jerk_m_s3", 1.0, "passenger RMS jerk [m/s$^3$]"),
+         "energy": ("replay_slip_energy_J", 1e-3, "slip energy [kJ]"),
+         "time": ("replay_engagement_time_s", 1.0, "engagement time [s]")}
+
+
+def front_figure(rows: Sequence[dict[str, Any]], objectives: Sequence[str], spans: dict[str, dict[str, Any]],
+                 ramp: dict[str, Any] | None = None) -> Figure:
+    """A Pareto front over its real range: axes from zero, each traded objective's span in its label.
+
+    Two objectives: the minimised one against the bounded one.  Three: jerk against engagement time,
+    coloured by the slip energy.  ``rows`` are ``pareto.csv`` rows, ``spans`` the ``pareto.json`` spans."""
+    objs = list(objectives)
+    y_obj, x_obj = objs[0], objs[-1]
+    c_obj = objs[1] if len(objs) == 3 else None
+
+    def label(o: str) -> str:
+        sp = spans.get(o)
+        extra = f" (front spans {100 * sp['span_rel']:.0f} %)" if sp else ""
+        return _AXES[o][2] + extra
+
+    def col(o: str) -> list[float]:
+        key, scale, _ = _AXES[o]
+        return [r[key] * scale for r in rows]
+
+    with plt.style.context(STYLE):
+        fig, ax = plt.subplots(figsize=(6.4, 4.6))
+        x, y = col(x_obj), col(y_obj)
+        if c_obj is None:
+            ax.plot(x, y, marker="o", label="optimal (replayed)")
+        else:
+            sc = ax.scatter(x, y, c=col(c_obj), cmap="viridis", label="optimal (replayed)")
+            fig.colorbar(sc, ax=ax, label=label(c_obj))
+        if ramp is not None:
+            rk = {"jerk": "passenger_rms_jerk_m_s3", "energy": "slip_energy_J", "time": "engagement_time_s"}
+            rx, ry = ramp.get(rk[x_obj]), ramp.get(rk[y_obj])
+            if rx is not None and ry is not None:
+                ax.plot([rx * _AXES[x_obj][1]], [ry * _AXES[y_obj][1]], marker="x", color="k", linestyle="none",
+                        label="best linear ramp")
+        ax.set_xlim(left=0.0)
+        ax.set_ylim(bottom=0.0)
+        ax.set_xlabel(label(x_obj))
+        ax.set_ylabel(label(y_obj))
+        ax.set_title(f"Pareto front: {' vs '.join(objs)} (epsilon-constraint, replayed)")
+        ax.legend(loc="best")
+        fig.tight_layout()
+    return fig

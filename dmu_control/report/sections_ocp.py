@@ -5,18 +5,21 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-
 from dmu_control.config.scenario import Scenario
 from dmu_control.core.output import ProgressBar, Staging, csv_text
 from dmu_control.design.baselines import best_ramp
-from dmu_control.design.ocp import SUMMARY_KEYS, optimize_schedule, pareto_front
+from dmu_control.design.ocp import SUMMARY_KEYS, optimize_schedule
+from dmu_control.design.pareto import pareto_study
 from dmu_control.io.ocp_documents import PARETO_COLUMNS, pareto_rows, schedule_document
 from dmu_control.model.schedule import PressureSchedule, to_csv_text
 from dmu_control.report.document import Figure, Para, Section, Table
-from dmu_control.report.ocp_figures import jerk_figure, pareto_figure, pressure_figure, slip_power_figure, speeds_figure
+from dmu_control.report.ocp_figures import front_figure, jerk_figure, pressure_figure, slip_power_figure, speeds_figure
 
 FigSaver = Callable[[Staging, Any, str], str]
+
+def _kj(v: float | None) -> float | None:
+    return None if v is None else v / 1e3
+
 
 _LABELS = {
     "engagement_time_s": ("engagement (lock-up) time", "s", "{:.3f}"),
@@ -78,28 +81,36 @@ def sections(st: Staging, sc: Scenario, gear: int, settings: Any, save: FigSaver
         sec.add(Figure(path, f"{cap}: optimal (replay, OCP nodes) vs best linear ramp.",
                        ["schedule.csv", "schedule.json"]))
 
-    log(f"  Pareto front ({settings.pareto_points} points)")
-    weights = [float(v) for v in np.geomspace(1e-3, 0.1, settings.pareto_points)]
-    rejected: list[dict[str, Any]] = []
-    # same grid as the optimum, every point warm-started from it (no cold solve)
-    front = pareto_front(sc, gear, N=opt.stats["N"], w_energy=weights, rejected=rejected,
-                         progress=ProgressBar("Pareto points", len(weights), quiet=not show_bar), warm=opt)
-    prow = pareto_rows(front, [o.weights.w_energy for o in front])
+    objs = ("jerk", "energy", "time")
+    log(f"  Pareto front ({','.join(objs)}, about {settings.pareto_points} points)")
+    # the same grid as the optimum; the bounds swept from the jerk optimum's values down to their least
+    front = pareto_study(sc, objs, gear=gear, n_points=settings.pareto_points, N=opt.stats["N"],
+                         progress=ProgressBar("Pareto points", quiet=not show_bar))
+    pts = front.points
+    prow = pareto_rows([p.schedule for p in pts], bounds=[p.bounds for p in pts])
+    spans = {k: v.as_dict() for k, v in front.spans().items()}
     st.write_text("pareto.csv", csv_text({k: [r[k] for r in prow] for k in PARETO_COLUMNS}))
-    st.write_json("pareto.json", {"points": prow, "rejected": rejected, "baseline_ramp": ramp.metrics_summary})
-    par = Section("Pareto front: jerk vs slip energy", anchor="pareto")
-    path = save(st, pareto_figure(prow, ramp.metrics_summary), "pareto")
-    par.add(Figure(path, f"{len(prow)} warm-started optima (N = {opt.stats['N']}), each replay-validated, "
-                   "and the best ramp.",
-                   ["pareto.csv", "pareto.json"]))
-    par.add(Table(["w_energy [1/kJ]", "replay slip energy [J]", "replay peak |jerk| [m/s³]",
-                   "replay RMS jerk [m/s³]", "engagement [s]"],
-                  [[f"{r['w_energy']:.3g}", f"{r['replay_slip_energy_J']:.0f}",
-                    f"{r['replay_peak_abs_jerk_m_s3']:.3f}", f"{r['replay_rms_jerk_m_s3']:.3f}",
-                    _f(r["engagement_time_s"], "{:.3f}")] for r in prow]))
-    if rejected:
-        par.add(Para("Rejected points: " + "; ".join(f"w_energy {r['w_energy']:.3g}: {r['reason']}"
-                                                       for r in rejected)))
+    st.write_json("pareto.json", {"objectives": list(objs), "method": "epsilon", "spans": spans,
+                                  "anchors": front.anchors, "points": prow, "rejected": front.rejected,
+                                  "dominated": pareto_rows([p.schedule for p in front.dominated],
+                                                           bounds=[p.bounds for p in front.dominated]),
+                                  "baseline_ramp": ramp.metrics_summary})
+    par = Section("Pareto front: passenger jerk, slip energy and engagement time", anchor="pareto")
+    path = save(st, front_figure(prow, objs, spans, ramp.metrics_summary), "pareto")
+    par.add(Figure(path, f"{len(prow)} efficient optima (N = {opt.stats['N']}; the passengers' RMS jerk minimised "
+                   "with the engagement time and the slip energy bounded), each replay-validated, and the best "
+                   "ramp; the axes start at zero.", ["pareto.csv", "pareto.json"]))
+    par.add(Para("Span of each objective over the front: " + "; ".join(
+        f"{k} {v['min']:.4g} .. {v['max']:.4g} {v['unit']} ({100 * v['span_rel']:.0f} %)" for k, v in spans.items())
+        + "."))
+    par.add(Table(["bound: engagement [s]", "bound: slip energy [kJ]", "replay engagement [s]",
+                   "replay slip energy [kJ]", "replay passenger RMS jerk [m/s³]", "replay peak |jerk| [m/s³]"],
+                  [[_f(r["bound_engagement_time_s"], "{:.3f}"), _f(_kj(r["bound_slip_energy_J"]), "{:.1f}"),
+                    _f(r["replay_engagement_time_s"], "{:.3f}"), f"{r['replay_slip_energy_J'] / 1e3:.1f}",
+                    f"{r['replay_passenger_rms_jerk_m_s3']:.3f}", f"{r['replay_passenger_peak_abs_jerk_m_s3']:.3f}"]
+                   for r in prow]))
+    if front.rejected:
+        par.add(Para("Rejected points: " + "; ".join(f"{r['bounds']}: {r['reason']}" for r in front.rejected)))
 
     s = opt.stats
     stats = Section("Solver statistics", anchor="solver")

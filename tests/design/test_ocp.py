@@ -4,7 +4,6 @@ infeasible designs and the optimize CLI."""
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import json
 
 import numpy as np
@@ -21,6 +20,7 @@ from dmu_control.design.limits import evaluate_at_rest
 from dmu_control.design.problem import ROW, state_bound
 from dmu_control.model.chain import NUMPY
 from dmu_control.model.schedule import read_csv
+from dmu_control.studies.compare import run_case
 
 
 @pytest.fixture(scope="module")
@@ -202,32 +202,21 @@ def test_cli_optimize_exports_a_schedule_simulate_reproduces(tmp_path):
         assert (out / f).is_file()
     sched = read_csv(out / "schedule.csv")
     assert sched.p_pa[0] == pytest.approx(doc["limits"]["breakaway_pressure_bar"] * BAR, rel=1e-6)
+    # one window per metric: simulate --pressure (its default t_end covers the schedule) and a comparison
+    # case of the same schedule (a longer run) agree with schedule.json's replay to 1e-6
     sim = tmp_path / "sim"
-    t_end = doc["replay"]["engagement_time_s"] + doc["limits"]["settle_time_s"]
-    assert main(["simulate", "railcar_laden", "--pressure", str(out / "schedule.csv"), "--t-end", f"{t_end:.6f}",
-                 "--out", str(sim), "--quiet"]) == 0
+    assert main(["simulate", "railcar_laden", "--pressure", str(out / "schedule.csv"), "--out", str(sim),
+                 "--quiet"]) == 0
     m = json.loads((sim / "metrics.json").read_text())
-    assert m["lockup_time_s"] == pytest.approx(doc["replay"]["engagement_time_s"], abs=2e-3)
-    assert m["slip_energy_J"] == pytest.approx(doc["replay"]["slip_energy_J"], rel=1e-4)
-
-
-def test_pareto_front_trades_jerk_for_slip_energy(laden):
-    front = O.pareto_front(laden, N=40, w_energy=[0.005, 0.03, 0.1])
-    assert len(front) == 3 and all(o.validation["ok"] for o in front)
-    assert [o.weights.w_energy for o in front] == [0.005, 0.03, 0.1]
-    E = [o.stats["cost_terms"]["slip_energy_J"] for o in front]
-    J = [o.stats["cost_terms"]["jerk_integral_m2_s5"] for o in front]
-    # a heavier energy weight buys less slip energy with more jerk (optimality, up to the solver tolerance)
-    assert all(b <= a * (1 + 1e-6) for a, b in itertools.pairwise(E))
-    assert all(b >= a * (1 - 1e-6) for a, b in itertools.pairwise(J))
-    assert E[-1] < E[0]
-
-
-def test_cli_pareto_ten_points(tmp_path):
-    out = tmp_path / "par"
-    assert main(["pareto", "railcar_laden", "--points", "10", "--out", str(out), "--quiet"]) == 0
-    lines = (out / "pareto.csv").read_text().strip().splitlines()
-    assert len(lines) == 11 and (out / "pareto.png").is_file()
+    case = run_case(sc, "lamellar_optimal", sc.gearbox.gear, sched, 12.0).metrics
+    keys = ("engagement_time_s", "slip_energy_J", "peak_abs_jerk_m_s3", "rms_jerk_m_s3",
+            "passenger_peak_abs_jerk_m_s3", "passenger_rms_jerk_m_s3", "accel_step_at_lockup_m_s2",
+            "min_engine_speed_rpm")
+    for k in keys:
+        got = "lockup_time_s" if k == "engagement_time_s" else k
+        assert m[got] == pytest.approx(doc["replay"][k], rel=1e-6), k
+        assert case[got] == pytest.approx(doc["replay"][k], rel=1e-6), k
+    assert m["jerk_window_end_s"] == pytest.approx(m["lockup_time_s"] + doc["limits"]["settle_time_s"])
 
 
 @pytest.mark.xfail(strict=True, reason="with the governor kept in its linear range (torque-reserve rows) fatrop "
@@ -300,3 +289,31 @@ def test_the_engine_limits_are_reported_active_where_they_bind(laden):
     # the slip energy stays far below its limit: its bound is not reported (E >= 0 at the start is no limit)
     assert P.cost_terms(r.solution.w)["slip_energy_J"] < 0.8 * P.limits.slip_energy
     assert "slip energy <= limit" not in active
+
+
+@pytest.mark.parametrize("argv, key", [
+    (["optimize", "railcar_laden", "--t-max", "1e9"], "--t-max"),
+    (["optimize", "railcar_laden", "--N", "100000"], "--N"),
+    (["pareto", "railcar_laden", "--points", "100000"], "--points"),
+])
+def test_oversized_optimisations_are_refused_before_any_work(tmp_path, capsys, argv, key):
+    import time
+
+    t0 = time.perf_counter()
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 2
+    assert time.perf_counter() - t0 < 5.0
+    assert key in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_oversized_problems_are_refused_by_the_api_and_the_scenario(laden, tmp_path):
+    from dmu_control.core.errors import InputError, ScenarioError
+
+    with pytest.raises(InputError, match="t_max"):
+        O.PressureOCP(laden, t_max=1e9)
+    with pytest.raises(InputError, match="intervals"):
+        O.PressureOCP(laden, N=10**6)
+    text = resolve("railcar_laden").read_text().replace("t_max = ", "t_max = 1e9 #", 1)
+    bad = tmp_path / "big.toml"
+    bad.write_text(text)
+    with pytest.raises(ScenarioError, match="optimization.t_max"):
+        load(bad)
