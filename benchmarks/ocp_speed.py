@@ -17,8 +17,13 @@ Usage::
 (``PressureOCP(..., solver_options=...)``); ``--no-scipy`` skips the baseline
 (about 8 minutes).
 
+Rows are printed for the pressure-only problem (``coordinate_engine = false``)
+and for the coordinated one (the engine-speed request optimised too), with the
+coordinated/pressure-only ratios (target <= 2x).
+
 ``--json`` prints ``{"rows": [{"N", "build_s", "cold_solve_s", "iterations",
-"warm_solve_s", "cost"}], "scipy_baseline": {"solve_s", "cost"}}``.
+"warm_solve_s", "cost"}], "coordinated_rows": [the same], "scipy_baseline":
+{"solve_s", "cost"}}`` (``rows``: the pressure-only problem).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import dataclasses
 import json
 import sys
 import time
+from typing import Any
 
 from dmu_control.config.scenario import load, resolve
 from dmu_control.design import baselines as B
@@ -47,6 +53,31 @@ def _option(text: str) -> tuple[str, float | int | str]:
     return name, value
 
 
+def _rows(sc: Any, a: argparse.Namespace, opts: dict[str, Any], label: str) -> list[dict[str, Any]]:
+    """Build, cold solve and warm re-solve after +5 % mass for each N (compiled stage functions: the
+    first run of a design compiles and caches them, the build time of that run includes the compiler)."""
+    heavier = dataclasses.replace(sc, vehicle=dataclasses.replace(sc.vehicle, mass=1.05 * sc.vehicle.mass))
+    w = O.weights_of(sc)
+    rows = []
+    for N in a.N:
+        t0 = time.perf_counter()
+        P = O.PressureOCP(sc, N=N, solver=a.solver, solver_options=opts, compiled=True)
+        build = time.perf_counter() - t0
+        cold = P.solve(w)  # the default cold start from the simulated-ramp guess
+        P2 = O.PressureOCP(heavier, N=N, solver=a.solver, solver_options=opts, compiled=True)
+        warm = P2.solve(w, cold.w, cold.lam_x, cold.lam_g)
+        rows.append({"N": N, "build_s": build, "cold_solve_s": cold.solve_time_s, "iterations": cold.iterations,
+                     "warm_solve_s": warm.solve_time_s, "cost": cold.f})
+        if not a.json:
+            r = rows[-1]
+            print(f"{label:13s} N={N:4d}  vars={P.layout.n:6d}  build {r['build_s']:7.3f} s  "
+                  f"guess {cold.guess_time_s:.3f} s (in cold)  "
+                  f"cold {r['cold_solve_s']:7.3f} s ({r['iterations']:3d} it, {cold.status})  "
+                  f"warm(+5 % mass) {r['warm_solve_s']:7.3f} s ({warm.iterations} it, {warm.status})  "
+                  f"cost {r['cost']:.6f}", flush=True)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="railcar_laden")
@@ -62,30 +93,19 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     opts = dict(a.solver_option)
     sc = load(resolve(a.scenario))
-    heavier = dataclasses.replace(sc, vehicle=dataclasses.replace(sc.vehicle, mass=1.05 * sc.vehicle.mass))
-    w = O.weights_of(sc)
-    rows, extra = [], []
-    for N in a.N:
-        t0 = time.perf_counter()
-        P = O.PressureOCP(sc, N=N, solver=a.solver, solver_options=opts)
-        build = time.perf_counter() - t0
-        cold = P.solve(w)  # the default cold start from the simulated-ramp guess
-        P2 = O.PressureOCP(heavier, N=N, solver=a.solver, solver_options=opts)
-        warm = P2.solve(w, cold.w, cold.lam_x, cold.lam_g)
-        rows.append({"N": N, "build_s": build, "cold_solve_s": cold.solve_time_s, "iterations": cold.iterations,
-                     "warm_solve_s": warm.solve_time_s, "cost": cold.f})
-        extra.append({"guess_s": cold.guess_time_s, "status": cold.status, "warm_iterations": warm.iterations,
-                      "warm_status": warm.status, "warm_cost": warm.f, "n_variables": P.layout.n})
-        if not a.json:
-            r, e = rows[-1], extra[-1]
-            print(f"N={N:4d}  vars={e['n_variables']:6d}  build {r['build_s']:7.3f} s  "
-                  f"guess {e['guess_s']:.3f} s (in cold)  "
-                  f"cold {r['cold_solve_s']:7.3f} s ({r['iterations']:3d} it, {e['status']})  "
-                  f"warm(+5 % mass) {r['warm_solve_s']:7.3f} s ({e['warm_iterations']} it, {e['warm_status']})  "
-                  f"cost {r['cost']:.6f}", flush=True)
-    out = {"rows": rows, "scipy_baseline": None}
+    # the pressure-only problem (the engine-speed request fixed) and the coordinated one (the request a
+    # second decision trajectory, the scenario's default)
+    pressure_only = dataclasses.replace(sc, optimization=dataclasses.replace(sc.optimization, coordinate_engine=False))
+    coordinated = dataclasses.replace(sc, optimization=dataclasses.replace(sc.optimization, coordinate_engine=True))
+    rows = _rows(pressure_only, a, opts, "pressure-only")
+    rows_c = _rows(coordinated, a, opts, "coordinated")
+    if not a.json:
+        for r, c in zip(rows, rows_c):
+            print(f"N={r['N']:4d}: coordinated / pressure-only  cold {c['cold_solve_s'] / r['cold_solve_s']:.2f}x  "
+                  f"warm {c['warm_solve_s'] / r['warm_solve_s']:.2f}x  (target <= 2x)")
+    out = {"rows": rows, "coordinated_rows": rows_c, "scipy_baseline": None}
     if not a.no_scipy:
-        r = B.scipy_baseline(sc, n_knots=a.scipy_knots, maxiter=a.scipy_maxiter)
+        r = B.scipy_baseline(pressure_only, n_knots=a.scipy_knots, maxiter=a.scipy_maxiter)
         out["scipy_baseline"] = {"solve_s": r.solve_time_s, "cost": r.cost}
         if not a.json:
             print(f"scipy SLSQP, {a.scipy_knots} knots, single shooting: {r.solve_time_s:.1f} s, cost {r.cost:.6f}, "

@@ -83,7 +83,7 @@ def compile_function(F: ca.Function) -> ca.Function | None:
     return None if out is None else out[0]
 
 
-def compile_functions(Fs: list[ca.Function], name: str) -> list[ca.Function] | None:
+def compile_functions(Fs: list[ca.Function], name: str, build: bool = True) -> list[ca.Function] | None:
     """Functions ``Fs`` compiled into one library (one compiler run), or ``None``.
 
     Parameters
@@ -92,6 +92,9 @@ def compile_functions(Fs: list[ca.Function], name: str) -> list[ca.Function] | N
         Functions with distinct names that CasADi can generate C code for.
     name : str
         Base name of the library.
+    build : bool
+        False: only a library this machine has already compiled (cached) is used; ``None`` instead of
+        running the compiler (for a function evaluated too few times to repay a compiler run).
 
     Returns
     -------
@@ -115,6 +118,8 @@ def compile_functions(Fs: list[ca.Function], name: str) -> list[ca.Function] | N
     if key in _failed:
         return None
     lib = cache_dir() / f"{name}_{key}.so"
+    if not build and not lib.exists():
+        return None
     try:
         if not lib.exists():
             # atomic: a concurrent process sees no half-written library

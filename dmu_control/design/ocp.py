@@ -522,15 +522,15 @@ def finish(ocp: PressureOCP, sol: Solution, weights: Weights, *, validate: bool 
 
 def _shortest_engagement(sc: Scenario, gear: int | None, N: int | None, t_hi: float,
                          solver_options: Mapping[str, OptionValue] | None,
-                         energy_limit: float | None) -> tuple[float, Solution] | None:
+                         energy_limit: float | None, fallbacks: bool = True) -> tuple[float, Solution] | None:
     """The shortest engagement time the limits allow, s, and its time-optimal solution (a solve within
-    ``t_hi``), or None."""
+    ``t_hi``; ``fallbacks=False``: the cold start only), or None."""
     try:
         P = PressureOCP(sc, gear, N=N, t_max=t_hi, objective="time", energy_limit=energy_limit,
                         solver_options=solver_options)
     except InfeasibleDesign:
         return None
-    sol = _solve_with_fallbacks(P, weights_of(sc), None, [])
+    sol = _solve_with_fallbacks(P, weights_of(sc), None, [], homotopy=fallbacks)
     return (float(P.unpack(sol.w)["T"]) + P.limits.dead_time, sol) if sol.usable else None
 
 
@@ -570,17 +570,33 @@ def _verified_advice(sc: Scenario, gear: int | None, N: int | None, weights: Wei
         return True
 
     t_hi = min(max(ADVICE_T_MAX, 2.0 * t_max), limits.MAX_ENGAGEMENT_TIME_S)
-    shortest = _shortest_engagement(sc, g, N, t_hi, solver_options, energy_limit)
+    # the time optimum, from its cold start only: a minimum-time launch rides several limits at once and,
+    # where that start fails, its fallbacks took minutes (measured: 668 s on a 54 t car in gear 2)
+    shortest = _shortest_engagement(sc, g, N, t_hi, solver_options, energy_limit, fallbacks=False)
+    tried: set[float] = set()
     if shortest is not None:
         t_min, seed = shortest[0], _Seed.primal(shortest[1])  # the time optimum is feasible for any t >= t_min
         for factor in (1.02, 1.1, 1.25):
             t_try = math.ceil(factor * t_min * 10.0) / 10.0
-            if t_try > t_max and solves(gear=g, t_max=t_try, warm=seed):
-                return (f"{where} (the shortest engagement is {t_min:.2f} s); verified: t_max = {t_try:g} s "
-                        f"solves (--t-max {t_try:g})")
+            if t_try > t_max and t_try not in tried:
+                tried.add(t_try)
+                if solves(gear=g, t_max=t_try, warm=seed):
+                    return (f"{where} (the shortest engagement is {t_min:.2f} s); verified: t_max = {t_try:g} s "
+                            f"solves (--t-max {t_try:g})")
     for lower in range(g - 1, 0, -1):
         if solves(gear=lower, t_max=t_max, fallbacks=True):
             return f"{where}; verified: gear {lower} solves with t_max = {t_max:g} s (--gear {lower})"
+    # else (no lower gear solves) a ladder above the analytic lower bound of the engagement time (full
+    # load, stall margin)
+    lim = engagement_limits(build_drive(sc, "lamellar", g), t_max=t_max, energy_limit=energy_limit)
+    bound = lim.lockup_time_bound + lim.dead_time
+    for factor in (1.15, 1.4, 1.8):
+        t_try = math.ceil(max(factor * bound, 1.1 * t_max) * 10.0) / 10.0
+        if t_try <= ADVICE_T_MAX and t_try not in tried:
+            tried.add(t_try)
+            if solves(gear=g, t_max=t_try, fallbacks=True):
+                return (f"{where} (the engagement takes at least {bound:.2f} s at full load); verified: "
+                        f"t_max = {t_try:g} s solves (--t-max {t_try:g})")
     return f"{why} (no verified remedy within t_max <= {ADVICE_T_MAX:g} s or a lower gear)"
 
 

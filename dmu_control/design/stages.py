@@ -9,9 +9,9 @@ small SX function ``S(v, c, p) -> (g, f)`` of its local variables ``v``
 (gathered from the decision vector by an index column per instance),
 per-instance constants ``c`` and the NLP parameters ``p``.  Its gradient,
 Jacobian and Lagrangian Hessian are derived symbolically once per type
-(a few hundred instructions each), compiled to C when a compiler is
-available (:mod:`dmu_control.core.compiled`; the code does not depend on the
-number of instances, so one library serves every N) and mapped over the
+(a few hundred instructions each), compiled to C on request or when cached
+(:mod:`dmu_control.core.compiled`; the code does not depend on the number
+of instances, so one library serves every N of a design) and mapped over the
 instances; the global vectors and sparse matrices are assembled by constant
 sparse scatter matrices.  The functions are handed to ``nlpsol`` as its
 ``grad_f``, ``jac_g`` and ``hess_lag`` (the signatures of CasADi's own
@@ -92,9 +92,14 @@ class StageNLP:
         Number of NLP parameters.
     stages : list of Stage
     compiled : bool, optional
-        Evaluate the stage functions as compiled C (default: when a C
-        compiler is available; CasADi's VM otherwise, same numbers to
-        rounding).
+        ``True``: evaluate the stage functions as compiled C (compiled now
+        when this machine has no cached library, which takes 10-30 s).
+        ``None`` (default): compiled C when the library is cached, CasADi's VM
+        otherwise -- the generated code contains the scenario's constants, so
+        every new design is a new library, and one optimisation of it is over
+        in a few seconds on the VM (measured: 5-7 s on the VM against 35 s
+        with the compiler run for a design of the coverage study; the VM runs
+        the same numbers to rounding).  ``False``: the VM.
     """
 
     def __init__(self, nx: int, np_: int, stages: list[Stage], *, compiled: bool | None = None) -> None:
@@ -125,7 +130,7 @@ class StageNLP:
             # (adj1_*: the reverse derivative of F_fg in the library, for nlpsol's multiplier gradient)
             funs += [F_fg, F_gf, F_jac, F_hess, F_fg.reverse(1)]
             self._local.append(_Local(ng, nv, J.sparsity(), H.sparsity()))
-        ext = compile_functions(funs, "stages") if compiled is not False else None
+        ext = compile_functions(funs, "stages", build=compiled is True) if compiled is not False else None
         if compiled is True and ext is None:
             raise RuntimeError("compiling the stage functions failed")
         self.compiled = ext is not None

@@ -48,7 +48,7 @@ def test_toy_stages_sharing_variables():
     stages = [Stage("link", link, np.array([[0, 1, 2], [1, 2, 3]]), np.array([[1.0, 2.0, 0.5]])),
               Stage("end", end, np.array([[3]]), np.zeros((0, 1)))]
     rng = np.random.default_rng(1)
-    for compiled in (False, None):
+    for compiled in (False, True):
         nlp = StageNLP(4, 1, stages, compiled=compiled)
         assert nlp.ng == 4
         _compare(nlp, [rng.standard_normal(4) for _ in range(3)], np.array([1.3]), rng)
@@ -61,7 +61,7 @@ def test_repeated_indices_in_an_instance_are_rejected():
         StageNLP(2, 0, [Stage("s", F, np.array([[0], [0]]), np.zeros((0, 1)))])
 
 
-@pytest.mark.parametrize("compiled", [False, None])
+@pytest.mark.parametrize("compiled", [False, True])
 def test_pressure_ocp_derivatives_equal_casadis(compiled):
     sc = load(resolve("railcar_laden"))
     P = O.PressureOCP(sc, N=12, compiled=compiled)
@@ -74,7 +74,9 @@ def test_pressure_ocp_derivatives_equal_casadis(compiled):
 def test_compiled_and_vm_ocp_reach_the_same_optimum():
     sc = load(resolve("railcar_laden"))
     w = O.weights_of(sc)
-    r = [O.PressureOCP(sc, N=30, compiled=c).solve(w) for c in (False, None)]
+    r = [O.PressureOCP(sc, N=30, compiled=c).solve(w) for c in (False, True)]
+    # the default uses the library now cached, without a compiler run
+    assert O.PressureOCP(sc, N=30).stage_nlp.compiled
     assert r[0].success and r[1].success
     assert r[1].f == pytest.approx(r[0].f, rel=1e-9)
     assert r[1].iterations == r[0].iterations
