@@ -98,6 +98,10 @@ def _check_size(sc: Scenario, N: int | None, t_max: float | None) -> None:
         raise InputError(sc.source, "N", f"{N} intervals: must lie in 1 .. {limits.MAX_OCP_INTERVALS}")
     if t_max is not None and not 0.0 < float(t_max) <= limits.MAX_ENGAGEMENT_TIME_S:
         raise InputError(sc.source, "t_max", f"{t_max:g} s: must lie in (0, {limits.MAX_ENGAGEMENT_TIME_S:g}] s")
+    if sc.hydraulics.fill_time > 0:
+        # the OCP starts on a filled piston at the break-away pressure; its replay would start empty
+        raise InputError(sc.source, "hydraulics.fill_time", "the optimiser starts from a filled piston (the fill "
+                         "pulse is the control unit's, before the schedule): set fill_time = 0 to optimise")
 
 
 class PressureOCP:

@@ -244,6 +244,25 @@ class StageRows:
 Row = tuple[Any, Any, Any, Any]
 
 
+def _settle_path(cmd: Any, x0: float, duration: float, steps: int = 400) -> Any:
+    """``t -> x(t)`` of a command's prescribed settle-window motion from ``x0`` (RK4 on
+    :meth:`Command.settle_derivative`, interpolated)."""
+    x = ca.SX.sym("x")
+    f = ca.Function("settle_rate", [x], [cmd.settle_derivative(x)])
+    h = duration / steps
+    xs = [x0]
+    for _ in range(steps):
+        v = xs[-1]
+        k1 = float(f(v))
+        k2 = float(f(v + 0.5 * h * k1))
+        k3 = float(f(v + 0.5 * h * k2))
+        k4 = float(f(v + h * k3))
+        xs.append(v + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4))
+    ts = np.linspace(0.0, duration, steps + 1)
+    arr = np.array(xs)
+    return lambda tq: np.interp(tq, ts, arr)
+
+
 def _rows_of(rows: list[Row], n: int) -> tuple[list[Any], np.ndarray, np.ndarray, list[list[str]]]:
     """Expressions, bounds (shape (rows, n)) and tags of ``(expression, lower, upper, tag(s))`` rows."""
     exprs, lo, hi, tg = [], [], [], []
@@ -548,6 +567,15 @@ class Transcription:
         U = np.clip(np.diff(Z1[i:] * co.scale[i:, None], axis=1) / h1 / self.rates[:, None], -1.0, 1.0)
         t2 = T + np.linspace(0.0, prob.limits.settle_time, self.N2 + 1)
         C2 = np.vstack([states(t2[:-1] + tj * self.h2) for tj in tau])
+        # the commands in the settle window follow their prescribed motion (Command.settle_derivative) from
+        # their value at lock-up, not the seeding ramp's: a seed off it puts the steep smooth stop (tanh)
+        # in saturation, where Newton sees no slope and mends the window one interval per iteration
+        # (measured: 40 of 77 iterations at N = 200 on railcar_laden)
+        nz = co.scale.size
+        for j, cmd in enumerate(prob.commands):
+            path = _settle_path(cmd, float(Z1[i + j, -1] * co.scale[i + j]), prob.limits.settle_time)
+            for q, tj in enumerate(tau):
+                C2[q * nz + i + j] = path(t2[:-1] - T + tj * self.h2) / co.scale[i + j]
         E = np.interp(t1, t, res.energy[dissipation_key(prob.drive)][keep])[None, :] / E_SC
         w = L.pack({"T": Tph[:, None], "Z0": Z1[:, :1], "C1": C1, "U": U, "C2": C2, "E": E})
         return np.clip(w, L.lbx, L.ubx)

@@ -315,5 +315,14 @@ def test_oversized_problems_are_refused_by_the_api_and_the_scenario(laden, tmp_p
     text = resolve("railcar_laden").read_text().replace("t_max = ", "t_max = 1e9 #", 1)
     bad = tmp_path / "big.toml"
     bad.write_text(text)
-    with pytest.raises(ScenarioError, match="optimization.t_max"):
+    with pytest.raises(ScenarioError, match=r"optimization\.t_max"):
         load(bad)
+
+
+def test_a_fill_phase_is_refused_by_the_optimiser_with_one_line(laden):
+    from dmu_control.core.errors import InputError
+
+    sc = dataclasses.replace(laden, hydraulics=dataclasses.replace(laden.hydraulics, fill_time=0.2,
+                                                                   fill_pressure=3e5))
+    with pytest.raises(InputError, match=r"hydraulics\.fill_time"):
+        O.optimize_schedule(sc, N=20)
