@@ -646,7 +646,7 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
                       warm: OptimalSchedule | _Seed | None = None, ocp: PressureOCP | None = None,
                       validate: bool = True, energy_limit: float | None = None,
                       solver_options: Mapping[str, OptionValue] | None = None,
-                      advise: bool = True, fallbacks: bool = True) -> OptimalSchedule:
+                      advise: bool = True, fallbacks: bool = True, compiled: bool | None = None) -> OptimalSchedule:
     """Optimal pressure schedule of a scenario, replay-validated.
 
     Parameters
@@ -678,6 +678,8 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
     fallbacks : bool
         False: only the warm start when one is given (else the cold start), no ``t_max`` homotopy or
         robust restart (the verification of advice, which starts from the time optimum's primal point).
+    compiled : bool, optional
+        As for :class:`PressureOCP` (``True`` where the same design is solved again and again).
 
     Returns
     -------
@@ -696,7 +698,7 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
     if ocp is None:
         try:
             ocp = PressureOCP(sc, gear, N=N, t_max=t_max, solver=solver, energy_limit=energy_limit,
-                              solver_options=solver_options)
+                              solver_options=solver_options, compiled=compiled)
         except InfeasibleDesign as exc:
             if not advise:
                 raise

@@ -171,7 +171,7 @@ def _point_weights(objectives: tuple[str, ...]) -> Weights:
 def pareto_study(sc: Scenario, objectives: str | Sequence[str] = ("jerk", "energy"), *, gear: int | None = None,
                  n_points: int = 12, N: int | None = None, t_max: float | None = None,
                  progress: Callable[[int, int], None] | None = None,
-                 solver_options: Mapping[str, OptionValue] | None = None) -> ParetoFront:
+                 solver_options: Mapping[str, OptionValue] | None = None, compiled: bool | None = True) -> ParetoFront:
     """A replay-validated Pareto front of two or three objectives by the epsilon-constraint method.
 
     Parameters
@@ -192,6 +192,9 @@ def pareto_study(sc: Scenario, objectives: str | Sequence[str] = ("jerk", "energ
         ``progress(done, total)`` after each point.
     solver_options : mapping, optional
         As for :func:`~dmu_control.design.ocp.optimize_schedule` (IPOPT; bounds change per point).
+    compiled : bool, optional
+        As for :class:`~dmu_control.design.ocp.PressureOCP`; default ``True``: a front solves one design
+        tens of times, which repays one compiler run.
 
     Returns
     -------
@@ -210,7 +213,8 @@ def pareto_study(sc: Scenario, objectives: str | Sequence[str] = ("jerk", "energ
     traded = objs[1:]
     weights = _point_weights(objs)
     try:
-        ocp = PressureOCP(sc, gear, N=N, t_max=t_max, solver="ipopt", solver_options=solver_options)
+        ocp = PressureOCP(sc, gear, N=N, t_max=t_max, solver="ipopt", solver_options=solver_options,
+                          compiled=compiled)
     except InfeasibleDesign:  # say why, with the verified advice
         optimize_schedule(sc, gear, N=N, weights=weights, t_max=t_max, solver="ipopt", solver_options=solver_options)
         raise

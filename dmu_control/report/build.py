@@ -78,7 +78,7 @@ def comparison_schedules(sc: Scenario, gear: int, *, optimal: bool = True, N: in
         return ramp, None, None
     log("solving the optimal-control problem")
     kw = {} if N is None else {"N": N}
-    res = ocp.optimize_schedule(sc, gear=gear, **kw)
+    res = ocp.optimize_schedule(sc, gear=gear, compiled=True, **kw)  # the report solves this design many times
     return ramp, res.schedule, res
 
 

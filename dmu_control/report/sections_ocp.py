@@ -47,7 +47,7 @@ def sections(st: Staging, sc: Scenario, gear: int, settings: Any, save: FigSaver
     log("  best linear ramp (grid search)")
     ramp = best_ramp(sc, gear)
     log("  optimal-control problem")
-    opt = optimize_schedule(sc, gear, N=settings.ocp_N)
+    opt = optimize_schedule(sc, gear, N=settings.ocp_N, compiled=True)
     doc = schedule_document(opt, sc, ramp)
     st.write_text("schedule.csv", to_csv_text(opt.schedule))
     st.write_json("schedule.json", doc)
