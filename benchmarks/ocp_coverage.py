@@ -15,7 +15,10 @@ Prints one line per design and the counts of the outcomes; the target is no
 failure and >= 95 % solved among the designs whose t_max exceeds the shortest
 feasible engagement (as the advice of the infeasible ones reports it).
 
-    python benchmarks/ocp_coverage.py [--designs 100] [--seed 1] [--N 100]
+    python benchmarks/ocp_coverage.py [--designs 100] [--seed 1] [--N 100] [--workers 1]
+
+``--workers`` runs the designs in that many processes (lines are printed in
+design order as they complete; a design's time is its own wall time).
 """
 
 from __future__ import annotations
@@ -82,17 +85,30 @@ def run_design(d: dict[str, Any], N: int | None = None) -> dict[str, Any]:
             "attempts": [a["start"] for a in r.stats.get("attempts", [])], "time_s": time.perf_counter() - t0}
 
 
+def _outcomes(ds: list[dict[str, Any]], N: int | None, workers: int) -> Any:
+    """The designs' outcomes in design order (one process, or a pool of ``workers``)."""
+    if workers <= 1:
+        for d in ds:
+            yield run_design(d, N)
+        return
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        yield from pool.map(run_design, ds, [N] * len(ds))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--designs", type=int, default=100)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--N", type=int, default=None, help="slip-phase intervals (default the scenario's)")
+    ap.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     a = ap.parse_args(argv)
     counts: Counter[str] = Counter()
     above = solved_above = 0
     t_all = time.perf_counter()
-    for d in designs(a.designs, a.seed):
-        r = run_design(d, a.N)
+    ds = designs(a.designs, a.seed)
+    for d, r in zip(ds, _outcomes(ds, a.N, a.workers)):
         counts[r["outcome"]] += 1
         t_min = r.get("t_min_s")
         if r["outcome"] == "solved" or (t_min is not None and d["t_max_s"] > t_min):

@@ -457,6 +457,47 @@ def test_an_unreachable_scheduler_is_one_line_and_writes_nothing(tmp_path, capsy
     assert not out.exists() and not _staging_left(tmp_path)
 
 
+def test_a_silent_server_as_scheduler_is_one_line_within_seconds(tmp_path, capsys):
+    # a port that accepts and answers nothing (or garbage): the handshake, not only the connect, is bounded
+    pytest.importorskip("distributed")
+    import socket
+    import threading
+    import time
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    conns: list[socket.socket] = []
+    stop = threading.Event()
+
+    def accept() -> None:
+        srv.settimeout(0.2)
+        while not stop.is_set():
+            try:
+                c, _ = srv.accept()
+                c.sendall(b"HTTP/1.0 200 OK\r\n")  # a few bytes that are not the Dask protocol
+                conns.append(c)
+            except OSError:
+                pass
+
+    th = threading.Thread(target=accept, daemon=True)
+    th.start()
+    try:
+        t0 = time.perf_counter()
+        out = tmp_path / "D"
+        line = _main(capsys, "sweep", str(resolve("sweep_example")), "--out", str(out), "--scheduler",
+                     f"tcp://127.0.0.1:{srv.getsockname()[1]}")
+        assert time.perf_counter() - t0 < 30.0
+        assert "--scheduler" in line and "no Dask scheduler answers" in line
+        assert not out.exists()
+    finally:
+        stop.set()
+        th.join(2)
+        for c in conns:
+            c.close()
+        srv.close()
+
+
 # ---------------------------------------------------------------------------
 # 7. One folder, one run
 # ---------------------------------------------------------------------------
@@ -548,6 +589,19 @@ def test_the_steepest_grade_does_not_crash(tmp_path, cmd):
     f = _scenario(tmp_path, "grade = 0.0", "grade = 0.2")
     r = _run(cmd[0], str(f), *cmd[1:], "--t-end", "2", "--out", str(tmp_path / "o"), "--quiet")
     assert r.returncode in (0, 2, 3) and "Traceback" not in r.stderr, r.stderr
+    if r.returncode == 0:  # a normal exit must not be a normal verdict: the car rolls back
+        v = json.loads((tmp_path / "o" / "metrics.json").read_text())["verdict"]
+        assert not v["feasible"] and any("rolls backwards" in x for x in v["reasons"]), v
+
+
+def test_a_launch_that_never_locks_up_is_not_a_feasible_one(tmp_path):
+    f = tmp_path / "p.csv"
+    f.write_text("t_s,p_bar\n0,1\n5,1\n")  # at the kiss point: no torque, no lock-up
+    r = _run("simulate", "railcar_laden", "--pressure", str(f), "--out", str(tmp_path / "o"), "--quiet")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert m["lockup_time_s"] is None and not m["verdict"]["feasible"]
+    assert any("does not lock up" in x for x in m["verdict"]["reasons"])
 
 
 # ---------------------------------------------------------------------------
@@ -574,6 +628,8 @@ def test_gear_99_blames_the_command_line(capsys, tmp_path):
     ("t_s,p_bar\n0,1\n1,1_0\n", "not a number"),
     ("t_s,p_bar,t_s\n0,1,0\n1,2,1\n", "appears 2 times"),
     ("t_s,p_bar,n_set_rmp\n0,1,900\n", "did you mean 'n_set_rpm'"),
+    # a step far below any control unit's sample: the command's slopes would lose every digit
+    ("t_s,p_bar\n0,1\n1e-20,1.5\n5,10\n", "less than the 1e-06 s"),
 ])
 def test_bad_schedule_values_are_one_line(tmp_path, text, reason):
     f = tmp_path / "p.csv"

@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     metrics = compute_metrics(res)
     from dmu_control.studies.compare import verdict, warn  # a stalled or infeasible start-up says so on stderr
 
-    metrics["verdict"] = verdict(metrics, sc, drive.idealisation)
+    # a friction clutch that never locks up is a failed launch, not a comfortable one
+    metrics["verdict"] = verdict(metrics, sc, drive.idealisation, lockup_expected=args.clutch != "flexible")
     warn(metrics)
     with staged_output(args.out, "simulate") as st:
         st.write_text("timeseries.csv", csv_text(timeseries_columns(res)))

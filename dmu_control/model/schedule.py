@@ -85,6 +85,9 @@ class PressureSchedule:
 COLUMNS = ("t_s", "p_bar", "n_set_rpm")
 #: Plausible ranges of the values (the overflow-free working range of the tables and the simulator).
 MAX_ABS_TIME_S = 1.0e6
+#: Shortest step between two times of a schedule, s (no control unit commands a valve faster; below it
+#: the slopes of the piecewise-linear command lose every digit and the command is silently wrong).
+MIN_TIME_STEP_S = 1.0e-6
 MAX_PRESSURE_BAR = 1.0e4
 MAX_SPEED_RPM = 1.0e5
 # A plain decimal number: Python's float() also reads "1_0" (as 10), " 1", "infinity" and "0x1p3".
@@ -240,6 +243,10 @@ def _first_bad_row(t: np.ndarray, pb: np.ndarray, w: np.ndarray | None,
         inc = np.zeros(t.shape, dtype=bool)
         inc[1:] = ~(t[1:] > t[:-1])
         checks.append((inc, lambda i: f"t_s must be strictly increasing ({t[i]:g} after {t[i - 1]:g})"))
+        tiny = np.zeros(t.shape, dtype=bool)
+        tiny[1:] = (t[1:] > t[:-1]) & (t[1:] - t[:-1] < MIN_TIME_STEP_S)
+        checks.append((tiny, lambda i: f"t_s steps by {t[i] - t[i - 1]:g} s ({t[i]:g} after {t[i - 1]:g}), less than "
+                                       f"the {MIN_TIME_STEP_S:g} s a schedule may resolve"))
     best: tuple[int, str] | None = None
     for bad, why in checks:  # the earliest row wins; within a row, the order above
         idx = np.flatnonzero(bad)

@@ -345,6 +345,7 @@ def compute_metrics(res: SimulationResult) -> dict[str, Any]:
     events = sorted([*res.events, *([stall] if stall is not None else [])], key=lambda e: e.t)
     out.update({
         "final_speed_m_s": None if v is None else float(v[-1]),
+        "min_vehicle_speed_m_s": None if v is None else float(np.min(v)),
         "events": [{"t_s": e.t, "element": e.element, "mode": e.mode} for e in events],
         "energy_balance_J": {k: val for k, val in eb.items() if k != "rel_error"},
     })

@@ -118,6 +118,10 @@ def limit_reasons(metrics: dict[str, Any], sc: Scenario) -> dict[str, list[str]]
     return out
 
 
+#: Backward speed above which a start-up counts as rolling back, m/s (integrator noise stays far below).
+ROLLBACK_M_S = 0.01
+
+
 def verdict(metrics: dict[str, Any], sc: Scenario, idealisation: str | None = None,
             lockup_expected: bool = False) -> dict[str, Any]:
     """Feasibility and comfort verdict of one case against the scenario's limits.
@@ -146,6 +150,9 @@ def verdict(metrics: dict[str, Any], sc: Scenario, idealisation: str | None = No
                        f"{stall / RPM:.0f} rpm, so a railcar cannot make this start-up")
     if lockup_expected and metrics.get("lockup_time_s") is None:
         reasons.append("the clutch does not lock up within the simulated time")
+    v_min = metrics.get("min_vehicle_speed_m_s")
+    if v_min is not None and v_min < -ROLLBACK_M_S:
+        reasons.append(f"the car rolls backwards (down to {v_min:.2f} m/s)")
     for rs in limit_reasons(metrics, sc).values():
         reasons += rs
     feasible = not reasons

@@ -191,8 +191,8 @@ def connect_scheduler(address: Any) -> Any:
     for lg in quiet:  # a refused connection is our one line, not distributed's retry log
         lg.setLevel(logging.CRITICAL)
     try:
-        return Client(address.strip(), timeout=f"{DASK_CONNECT_TIMEOUT_S}s")
-    except (OSError, TimeoutError, ValueError) as exc:
+        return _client_within(Client, address.strip(), 2.0 * DASK_CONNECT_TIMEOUT_S)
+    except Exception as exc:  # noqa: BLE001 - whatever answers there, it is not a scheduler: one line
         why = type(exc).__name__
         raise InputError("command line", "--scheduler",
                          f"no Dask scheduler answers at {address} within {DASK_CONNECT_TIMEOUT_S:g} s ({why})"
@@ -200,6 +200,29 @@ def connect_scheduler(address: Any) -> Any:
     finally:
         for lg, lv in zip(quiet, levels):
             lg.setLevel(lv)
+
+
+def _client_within(Client: Any, address: str, limit: float) -> Any:
+    """``Client(address)`` in a daemon thread, given up after ``limit`` s: the connect timeout does not
+    bound the handshake, and a server that accepts and stays silent would hold the command forever."""
+    import threading
+
+    box: dict[str, Any] = {}
+
+    def connect() -> None:
+        try:
+            box["client"] = Client(address, timeout=f"{DASK_CONNECT_TIMEOUT_S}s")
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller
+            box["error"] = exc
+
+    th = threading.Thread(target=connect, name="dask-connect", daemon=True)
+    th.start()
+    th.join(limit)
+    if th.is_alive():
+        raise TimeoutError(f"no handshake within {limit:g} s")
+    if "error" in box:
+        raise box["error"]
+    return box["client"]
 
 
 def _run_dask(fn: Callable[[Any], Any], items: Sequence[Any], on_done: Callable[[int, Any], None],
