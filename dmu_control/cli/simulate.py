@@ -37,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_out(args)  # before the model and figure libraries are loaded
     from dmu_control.config.provenance import provenance
     from dmu_control.core.output import csv_text, staged_output
     from dmu_control.io.timeseries import timeseries_columns
@@ -46,7 +47,6 @@ def run(args: argparse.Namespace) -> int:
     from dmu_control.sim.metrics import compute_metrics
     from dmu_control.sim.simulate import Simulator
 
-    check_out(args)
     sc = load_scenario(args)
     check_t_end(args, sc)
     schedule = None
