@@ -457,6 +457,11 @@ def check_replay(ocp: PressureOCP, pred: dict[str, Any], res: SimulationResult, 
             "ok": not fails}
 
 
+#: The fastest admissible linear ramp's engagement time per (scenario hash, gear), s, from
+#: :func:`_diagnose` (a feasible point the advice tries first).
+_RAMP_TIME: dict[tuple[str, int], float] = {}
+
+
 def _diagnose(sc: Scenario, gear: int, t_max: float) -> str | None:
     """One line naming the binding limit(s) of an infeasible design and what would make it feasible.
 
@@ -476,6 +481,7 @@ def _diagnose(sc: Scenario, gear: int, t_max: float) -> str | None:
     ok = [r for r in grid if r["feasible"]]
     if ok:
         T = min(r["engagement_time_s"] for r in ok)
+        _RAMP_TIME[(sc.hash(), gear)] = T
         if T <= t_max:
             return None
         return (f"{where}; binding: engagement time (with the stall margin and the slip-energy limit); "
@@ -594,8 +600,12 @@ def _verified_advice(sc: Scenario, gear: int | None, N: int | None, weights: Wei
     # load, stall margin)
     lim = engagement_limits(build_drive(sc, "lamellar", g), t_max=t_max, energy_limit=energy_limit)
     bound = lim.lockup_time_bound + lim.dead_time
-    for factor in (1.15, 1.4, 1.8):
-        t_try = math.ceil(max(factor * bound, 1.1 * t_max) * 10.0) / 10.0
+    # first the time of the fastest admissible linear ramp (when the diagnosis found one): a feasible
+    # point, which the OCP's ramp guess starts from
+    t_ramp = _RAMP_TIME.get((sc.hash(), g))
+    ladder = ([math.ceil(1.02 * t_ramp * 10.0) / 10.0] if t_ramp is not None else []) + [
+        math.ceil(max(factor * bound, 1.1 * t_max) * 10.0) / 10.0 for factor in (1.15, 1.4, 1.8)]
+    for t_try in ladder:
         if t_try <= ADVICE_T_MAX and t_try not in tried:
             tried.add(t_try)
             if solves(gear=g, t_max=t_try, fallbacks=True):
