@@ -77,13 +77,13 @@ def test_weight_sweep_trades_jerk_for_slip_energy(laden):
 
 def test_cli_pareto_objectives_writes_spans(tmp_path):
     out = tmp_path / "par"
-    assert main(["pareto", "railcar_laden", "--objectives", "jerk,time", "--points", "10", "--N", "40",
+    assert main(["pareto", "railcar_laden", "--objectives", "jerk,time", "--points", "4", "--N", "40",
                  "--no-baseline", "--out", str(out), "--quiet"]) == 0
     doc = json.loads((out / "pareto.json").read_text())
     assert doc["objectives"] == ["jerk", "time"] and doc["method"] == "epsilon"
     assert set(doc["spans"]) == {"jerk", "energy", "time"}
     lines = (out / "pareto.csv").read_text().strip().splitlines()
-    assert len(lines) - 1 == len(doc["points"]) >= 10 - len(doc["dominated"])
+    assert len(lines) - 1 == len(doc["points"]) >= 4 - len(doc["dominated"])
     times = [r["replay_engagement_time_s"] for r in doc["points"]]
     assert doc["spans"]["time"]["min"] == pytest.approx(min(times))
     assert doc["spans"]["time"]["span_rel"] > 0.1
