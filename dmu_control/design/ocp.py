@@ -457,18 +457,14 @@ def check_replay(ocp: PressureOCP, pred: dict[str, Any], res: SimulationResult, 
             "ok": not fails}
 
 
-#: The fastest admissible linear ramp's engagement time per (scenario hash, gear), s, from
-#: :func:`_diagnose` (a feasible point the advice tries first).
-_RAMP_TIME: dict[tuple[str, int], float] = {}
-
-
-def _diagnose(sc: Scenario, gear: int, t_max: float) -> str | None:
+def _diagnose(sc: Scenario, gear: int, t_max: float) -> tuple[str | None, float | None]:
     """One line naming the binding limit(s) of an infeasible design and what would make it feasible.
 
     The evidence is a grid of linear ramps simulated with ``t_max`` relaxed
     (4x): the fastest ramp that keeps every other limit bounds the shortest
     feasible ``t_max`` from above.  ``None`` when such a ramp locks up within
-    ``t_max`` (the design is feasible; the solver failure was numerical).
+    ``t_max`` (the design is feasible; the solver failure was numerical).  Also returns the fastest
+    admissible ramp's engagement time, s (None without one): a feasible point the advice tries first.
     """
     t_big = 4.0 * t_max
     where = (f"{sc.name}, gear {gear}: cannot lock up within t_max = {t_max:g} s without stalling or exceeding "
@@ -477,16 +473,15 @@ def _diagnose(sc: Scenario, gear: int, t_max: float) -> str | None:
     try:
         grid = ramp_grid(sc, gear, t_max=t_big)
     except InfeasibleDesign as exc:
-        return str(exc)
+        return str(exc), None
     ok = [r for r in grid if r["feasible"]]
     if ok:
         T = min(r["engagement_time_s"] for r in ok)
-        _RAMP_TIME[(sc.hash(), gear)] = T
         if T <= t_max:
-            return None
+            return None, T
         return (f"{where}; binding: engagement time (with the stall margin and the slip-energy limit); "
                 f"a feasible t_max is {math.ceil(T * 10) / 10:g} s (the fastest admissible linear ramp locks up "
-                f"in {T:.2f} s; the optimum may need less){lower}")
+                f"in {T:.2f} s; the optimum may need less){lower}"), T
     counts: dict[str, int] = {}
     for r in grid:
         for v in r["violations"]:
@@ -497,7 +492,7 @@ def _diagnose(sc: Scenario, gear: int, t_max: float) -> str | None:
              "adhesion": "adhesion", "clutch slips after lock-up": "clutch capacity after lock-up"}
     bind = ", ".join(names.get(k, k) for k, _ in sorted(counts.items(), key=lambda kv: -kv[1])) or "engagement time"
     return (f"{where}; binding: {bind} (no linear ramp locks up even within {t_big:g} s){lower or '; lower the load, '}"
-            f"{'' if lower else 'the stall margin or raise the clutch limits'}")
+            f"{'' if lower else 'the stall margin or raise the clutch limits'}"), None
 
 
 def finish(ocp: PressureOCP, sol: Solution, weights: Weights, *, validate: bool = True,
@@ -530,7 +525,7 @@ def finish(ocp: PressureOCP, sol: Solution, weights: Weights, *, validate: bool 
     return out
 
 
-def _shortest_engagement(sc: Scenario, gear: int | None, N: int | None, t_hi: float,
+def shortest_engagement(sc: Scenario, gear: int | None, N: int | None, t_hi: float,
                          solver_options: Mapping[str, OptionValue] | None,
                          energy_limit: float | None, fallbacks: bool = True) -> tuple[float, Solution] | None:
     """The shortest engagement time the limits allow, s, and its time-optimal solution (a solve within
@@ -562,7 +557,7 @@ ADVICE_T_MAX = 20.0
 
 def _verified_advice(sc: Scenario, gear: int | None, N: int | None, weights: Weights, t_max: float | None,
                      solver_options: Mapping[str, OptionValue] | None, energy_limit: float | None,
-                     why: str) -> str:
+                     why: str, t_ramp: float | None = None) -> str:
     """One line: why the design is infeasible and what makes it feasible, each proposal verified by an
     optimisation the replay confirms (``why`` is the diagnosis without a verified proposal)."""
     t_max = float(t_max or settings(sc).t_max)
@@ -582,7 +577,7 @@ def _verified_advice(sc: Scenario, gear: int | None, N: int | None, weights: Wei
     t_hi = min(max(ADVICE_T_MAX, 2.0 * t_max), limits.MAX_ENGAGEMENT_TIME_S)
     # the time optimum, from its cold start only: a minimum-time launch rides several limits at once and,
     # where that start fails, its fallbacks took minutes (measured: 668 s on a 54 t car in gear 2)
-    shortest = _shortest_engagement(sc, g, N, t_hi, solver_options, energy_limit, fallbacks=False)
+    shortest = shortest_engagement(sc, g, N, t_hi, solver_options, energy_limit, fallbacks=False)
     tried: set[float] = set()
     if shortest is not None:
         t_min, seed = shortest[0], _Seed.primal(shortest[1])  # the time optimum is feasible for any t >= t_min
@@ -602,7 +597,6 @@ def _verified_advice(sc: Scenario, gear: int | None, N: int | None, weights: Wei
     bound = lim.lockup_time_bound + lim.dead_time
     # first the time of the fastest admissible linear ramp (when the diagnosis found one): a feasible
     # point, which the OCP's ramp guess starts from
-    t_ramp = _RAMP_TIME.get((sc.hash(), g))
     ladder = ([math.ceil(1.02 * t_ramp * 10.0) / 10.0] if t_ramp is not None else []) + [
         math.ceil(max(factor * bound, 1.1 * t_max) * 10.0) / 10.0 for factor in (1.15, 1.4, 1.8)]
     for t_try in ladder:
@@ -719,10 +713,10 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
     if not sol.usable and ocp.objective == "weighted":
         if not advise:
             raise InfeasibleDesign(f"{sc.name}, gear {ocp.gear}: no schedule within t_max = {ocp.limits.t_max:g} s")
-        msg = _diagnose(sc, ocp.gear, ocp.limits.t_max)
+        msg, t_ramp = _diagnose(sc, ocp.gear, ocp.limits.t_max)
         if msg is not None:
             raise InfeasibleDesign(_verified_advice(sc, ocp.gear, N, weights, ocp.limits.t_max, solver_options,
-                                                    energy_limit, msg))
+                                                    energy_limit, msg, t_ramp))
     if not sol.usable:
         raise ModelError(f"{sc.name}: the NLP solver stopped without an optimum ({sol.status}, "
                          f"{sol.iterations} iterations)")

@@ -36,9 +36,9 @@ from dmu_control.design.ocp import (
     PressureOCP,
     ReplayMismatch,
     Solution,
-    _shortest_engagement,
     finish,
     optimize_schedule,
+    shortest_engagement,
 )
 from dmu_control.design.problem import Weights, weights_of
 from dmu_control.design.solvers import OptionValue
@@ -136,7 +136,7 @@ def _least(ocp: PressureOCP, objective: str, weights: Weights, seed: Solution | 
     """The least value of a bound objective (``energy``: a slip-energy minimisation within the other
     bounds; ``time``: the shortest engagement), predicted by the OCP, or None when the solve fails."""
     if objective == "time":
-        found = _shortest_engagement(ocp.sc, ocp.gear, ocp.N, ocp.limits.t_max, None, bounds.get("energy"))
+        found = shortest_engagement(ocp.sc, ocp.gear, ocp.N, ocp.limits.t_max, None, bounds.get("energy"))
         return None if found is None else found[0]
     w = Weights(SMALL_WEIGHT * weights.w_jerk, 1.0, 0.0)
     sol = _solve(ocp, w, seed, bounds)
