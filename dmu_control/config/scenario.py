@@ -197,6 +197,8 @@ class Optimization:
                                    default=31.4159, check="gt0")
     torque_reserve: float = _f("dimensionless", "share of the full-load torque the governor keeps in reserve "
                                "during the slip phase (0.05 = 5 %)", default=0.05, check="ge0")
+    capacity_reserve: float = _f("dimensionless", "share of the clutch's static capacity kept in reserve over the "
+                                 "stuck torque after lock-up (0.01 = 1 %)", default=0.01, check="ge0")
     t_max: float = _f("time", "longest allowed engagement time (slip phase) T_max", default=6.0, check="gt0")
     settle_time: float = _f("time", "window after lock-up included in the cost and the replay", default=0.5,
                             check="gt0")

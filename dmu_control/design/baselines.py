@@ -108,7 +108,11 @@ def guess_ramp(drive: Drive, limits: EngagementLimits) -> tuple[PressureSchedule
         # a hair above the break-away pressure: the car rolls from t = 0 (the OCP's start: brake in
         # FORWARD with v >= 0), so the simulator builds no stuck-brake mode for the zero-length stuck
         # phase at t = 0 (measured: the guess 31 -> 23 ms, the same optimum and iterations)
-        s = ramp(p0, _ABOVE_BREAKAWAY * p0, r, p_hold)
+        if limits.approach is None:
+            s = ramp(p0, _ABOVE_BREAKAWAY * p0, r, p_hold)
+        else:  # the approach, then a ramp from its last command (shifted to the OCP's start)
+            pa = limits.approach.command
+            s = limits.with_approach(ramp(pa, 0.0, r, max(p_hold, pa)))
         res = _simulate(drive, s, t_max + limits.settle_time, **GUESS_SIMULATION)
         lk = res.lockup_time(role(drive, "clutch"))
         last = (s, res, lk if lk is not None else t_max)

@@ -13,7 +13,12 @@ limits from here, so each has one definition:
 * slip energy: the lower of ``clutch.max_slip_energy`` and
   ``clutch.thermal_mass * clutch.max_temperature_rise`` (0 = not given);
 * break-away pressure (the car starts to move), hold pressure (the static
-  capacity after lock-up) and a lower bound on the engagement time.
+  capacity after lock-up) and a lower bound on the engagement time;
+* with a fill phase (``hydraulics.fill_time > 0``) the *approach* before the
+  optimised part of the schedule (:class:`Approach`, :func:`approach`): the
+  fill pulse strokes the empty piston to the kiss point, then the command
+  rises from the kiss point until the car breaks away, simulated with the
+  event-exact simulator; the OCP starts from the state it ends in.
 
 Every pressure-dependent quantity is evaluated with the chain's own
 equations (:meth:`dmu_control.model.chain.Chain.evaluate`).
@@ -33,8 +38,9 @@ from dmu_control.config.scenario import Clutch, Optimization, Scenario
 from dmu_control.core.errors import InfeasibleDesign, ModelError
 from dmu_control.core.units import BAR
 from dmu_control.model.chain import FORWARD, NUMPY
-from dmu_control.model.powertrain import Drive, rest_state
+from dmu_control.model.powertrain import Drive, build_drive, rest_state
 from dmu_control.model.schedule import PressureSchedule
+from dmu_control.sim.simulate import Simulator
 
 #: Full stroke of the valve (kiss point to ``p_max``) when the scenario gives no rate limit, s (assumption:
 #: a fast proportional valve; it only scales the OCP's rate control and bounds the ramp grid).
@@ -199,6 +205,88 @@ def lockup_time_bound(drive: Drive, p0: float) -> float:
 
 
 @dataclass(frozen=True)
+class Approach:
+    """What precedes the OCP's start (the break-away) when the piston starts empty (a fill phase).
+
+    The control unit's fill pulse strokes the piston to the kiss point (the
+    drive's own pulse, :attr:`~dmu_control.model.powertrain.Drive.fill_end`);
+    then the command rises from the kiss point at :attr:`rate` until the
+    clutch torque breaks the car away.  The car stands meanwhile while the
+    clutch already slips and loads the engine, so its state at break-away is
+    simulated (event-exact), not assumed.
+
+    Attributes
+    ----------
+    time : float
+        Break-away on the simulation's (the command's) clock, s: the OCP's t = 0.
+    knots : tuple of (float, float)
+        ``(t_s, p_Pa)`` of the command before the OCP's first knot (command clock).
+    state : tuple of float
+        The chain's state at break-away (without the energy quadratures).
+    command : float
+        The command the valve holds at break-away, Pa: the OCP's first value.
+    rate : float
+        The approach's command rate, Pa/s.
+    slip_energy : float
+        Slip energy dissipated before the break-away, J.
+    min_engine_speed : float
+        Lowest engine speed before the break-away, rad/s.
+    """
+
+    time: float
+    knots: tuple[tuple[float, float], ...]
+    state: tuple[float, ...]
+    command: float
+    rate: float
+    slip_energy: float
+    min_engine_speed: float
+
+
+def approach_rate(drive: Drive, p0: float) -> float:
+    """The approach's command rate, Pa/s: the rate at which the car's jerk at break-away is at the comfort
+    limit (``jerk = k dp/dt R / (i J2)`` with the clutch gain ``k``), at most :func:`command_rate`."""
+    sc = drive.scenario
+    k = clutch_gain(drive, p0)
+    rate = sc.comfort.jerk_limit * drive.J2 * drive.i_t / (k * sc.vehicle.wheel_radius) if k > 0 else math.inf
+    return min(rate, command_rate(sc))
+
+
+def approach(drive: Drive, p0: float) -> Approach | None:
+    """The fill pulse and the rise to break-away (:class:`Approach`), simulated; ``None`` without a fill
+    phase (the piston starts filled at the break-away pressure).
+
+    Raises
+    ------
+    InfeasibleDesign
+        When the car does not break away below ``p_max`` or the engine stalls before it.
+    """
+    sc = drive.scenario
+    h, cl = sc.hydraulics, _clutch(sc)
+    if h.fill_time <= 0 or not drive.names.get("pressure_state"):
+        return None
+    pk, pm, rate = cl.kiss_pressure, cl.max_pressure, approach_rate(drive, p0)
+    t_top = h.fill_time + (pm - pk) / rate
+    sched = PressureSchedule((0.0, h.fill_time, t_top), (pk, pk, pm))
+    d = build_drive(sc, drive.variant, drive.gear, schedule=sched)
+    t_end = h.dead_time + t_top + 5.0 * h.time_constant + 0.1
+    res = Simulator(d, adaptive=False).run(t_end)
+    brake = d.names.get("rolling", "rolling")
+    moves = [e.t for e in res.events if e.element == brake and e.mode == "forward"]
+    if not moves:
+        raise InfeasibleDesign(f"{sc.name}, gear {drive.gear}: the car does not break away after the fill "
+                               f"pulse with the command rising to p_max = {pm / BAR:g} bar")
+    tb = moves[0]
+    k = int(np.nonzero(res.t <= tb + 1e-12)[0][-1])  # the sample after the event (events appear twice)
+    n = 2 * d.chain.n_clusters + len(d.chain.aux)
+    w_e = res.y["n1"][: k + 1]
+    tc = tb - h.dead_time  # the command clock
+    return Approach(time=float(tb), knots=((0.0, pk), (h.fill_time, pk)) if tc > h.fill_time else ((0.0, pk),),
+                    state=tuple(float(v) for v in res.x[:n, k]), command=float(pk + rate * max(tc - h.fill_time, 0.0)),
+                    rate=float(rate), slip_energy=float(res.energy[f"D:{role(d, 'clutch')}"][k]),
+                    min_engine_speed=float(np.min(w_e)))
+
+
+@dataclass(frozen=True)
 class EngagementLimits:
     """The limits of one launch (scenario, gear), SI units.
 
@@ -222,10 +310,16 @@ class EngagementLimits:
         Slip-energy limit, J (``inf``: none).
     lockup_time_bound : float
         Lower bound on the slip time, s (:func:`lockup_time_bound`).
+    torque_reserve : float
+        Share of the combustion limit the governor keeps in reserve while the clutch slips.
+    capacity_reserve : float
+        Share of the static capacity kept in reserve over the stuck torque in the settle window.
     dead_time : float
         The hydraulics' dead time, s: the command reaches the valve this late, so the OCP's clock (the
         valve's) runs ``dead_time`` behind the command's, and an engagement time from the command is the
         OCP's slip time plus it (:attr:`slip_time_max`).
+    approach : Approach or None
+        The fill pulse and the rise to break-away before the OCP's start (a fill phase), else None.
     """
 
     t_max: float
@@ -240,15 +334,42 @@ class EngagementLimits:
     slip_energy: float
     lockup_time_bound: float
     torque_reserve: float = 0.0
+    capacity_reserve: float = 0.0
     speed_request: tuple[float, float, float] | None = None
     launch_speed_request: float = 0.0
     references: CostReferences | None = None
     dead_time: float = 0.0
+    approach: Approach | None = None
+
+    @property
+    def start_time(self) -> float:
+        """The OCP's t = 0 on the simulation's (the command's) clock, s: the dead time (the piston starts
+        filled at the break-away pressure), or the break-away at the end of the :attr:`approach`."""
+        return self.approach.time if self.approach is not None else self.dead_time
+
+    @property
+    def schedule_shift(self) -> float:
+        """The command-clock time of the OCP's first knot, s (0 without an approach): the command reaches
+        the valve ``dead_time`` late, so the OCP's knots are the schedule's at ``start_time - dead_time``."""
+        return self.start_time - self.dead_time
 
     @property
     def slip_time_max(self) -> float:
-        """The longest slip time the OCP may use, s: ``t_max`` less the dead time (never below 1 ms)."""
-        return max(self.t_max - self.dead_time, 1e-3)
+        """The longest slip time the OCP may use, s: ``t_max`` less :attr:`start_time` (never below 1 ms)."""
+        return max(self.t_max - self.start_time, 1e-3)
+
+    def with_approach(self, s: PressureSchedule) -> PressureSchedule:
+        """A schedule on the OCP's clock as the control unit sends it: shifted by :attr:`schedule_shift`,
+        after the approach's knots (unchanged without an approach); an engine-speed request is at its
+        launch value before the OCP's start."""
+        if self.approach is None:
+            return s
+        sh = self.schedule_shift
+        head = [k for k in self.approach.knots if k[0] < sh - 1e-9]
+        t = tuple(k[0] for k in head) + tuple(float(v) + sh for v in s.t_s)
+        p = tuple(k[1] for k in head) + tuple(s.p_pa)
+        w = None if s.w_set is None else (self.launch_speed_request,) * len(head) + tuple(s.w_set)
+        return PressureSchedule(t, p, w)
 
     def continued(self, t: Sequence[float], p: Sequence[float],
                   w_set: Sequence[float] | None = None) -> PressureSchedule:
@@ -340,8 +461,10 @@ def engagement_limits(drive: Drive, *, t_max: float | None = None,
     e = sc.engine
     governed = e.governor != "none" and bool(drive.names.get("speed_request"))
     request = (e.idle_speed, e.rated_speed, o.speed_request_rate) if (o.coordinate_engine and governed) else None
+    lead = approach(drive, p0)
     return EngagementLimits(
-        torque_reserve=o.torque_reserve if governed else 0.0, speed_request=request,
+        approach=lead, torque_reserve=o.torque_reserve if governed else 0.0, capacity_reserve=o.capacity_reserve,
+        speed_request=request,
         launch_speed_request=e.speed_setpoint, references=cost_references(drive),
         t_max=float(t_max or o.t_max), settle_time=float(o.settle_time), kiss_pressure=cl.kiss_pressure,
         max_pressure=cl.max_pressure, pressure_rate=pressure_rate_limit(sc), command_rate=command_rate(sc),

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -98,10 +98,6 @@ def _check_size(sc: Scenario, N: int | None, t_max: float | None) -> None:
         raise InputError(sc.source, "N", f"{N} intervals: must lie in 1 .. {limits.MAX_OCP_INTERVALS}")
     if t_max is not None and not 0.0 < float(t_max) <= limits.MAX_ENGAGEMENT_TIME_S:
         raise InputError(sc.source, "t_max", f"{t_max:g} s: must lie in (0, {limits.MAX_ENGAGEMENT_TIME_S:g}] s")
-    if sc.hydraulics.fill_time > 0:
-        # the OCP starts on a filled piston at the break-away pressure; its replay would start empty
-        raise InputError(sc.source, "hydraulics.fill_time", "the optimiser starts from a filled piston (the fill "
-                         "pulse is the control unit's, before the schedule): set fill_time = 0 to optimise")
 
 
 class PressureOCP:
@@ -190,7 +186,7 @@ class PressureOCP:
             raise InfeasibleDesign(
                 f"{self.sc.name}, gear {self.gear}: cannot lock up within t_max = {lim.t_max:g} s without stalling; "
                 f"binding: engagement time vs engine full-load torque and stall margin; the shortest feasible "
-                f"t_max is at least {lim.lockup_time_bound + lim.dead_time:.2f} s{lower}")
+                f"t_max is at least {lim.lockup_time_bound + lim.start_time:.2f} s{lower}")
 
     # -- the NLP as solved ----------------------------------------------------------
 
@@ -305,7 +301,7 @@ class PressureOCP:
                              "ordering (IPOPT)")
         ubx, ubg = np.array(args["ubx"], float), np.array(args["ubg"], float)
         if t_max is not None:
-            t_slip = max(float(t_max) - self.limits.dead_time, 1e-3)  # the OCP's clock is the valve's
+            t_slip = max(float(t_max) - self.limits.start_time, 1e-3)  # the OCP's clock starts later
             ubx[self.layout.durations()] = t_slip
             rows = [i for i, tag in enumerate(self.g_tags) if tag == TAG_ENGAGEMENT]
             ubg[rows] = t_slip
@@ -323,7 +319,7 @@ class PressureOCP:
         """Node values of both phases (SI): ``t`` (from the command: the OCP's valve clock plus the dead
         time), ``phase`` and the model outputs."""
         tr = self.transcription.trajectory(w)
-        tr["t"] = tr["t"] + self.limits.dead_time
+        tr["t"] = tr["t"] + self.limits.start_time
         return tr
 
     def cost_terms(self, w: np.ndarray) -> dict[str, float]:
@@ -341,7 +337,7 @@ class PressureOCP:
         assert cl is not None
         a2 = tr["a_drive"][self.N + 1]
         return {
-            "engagement_time_s": T + self.limits.dead_time,  # from the command, like the replay's lock-up
+            "engagement_time_s": T + self.limits.start_time,  # from the command, like the replay's lock-up
             "slip_energy_J": E,
             "peak_abs_jerk_m_s3": float(np.max(np.abs(tr["jerk_drive"]))),
             "rms_jerk_m_s3": _rms(tr["t"], tr["jerk_drive"], T + self.limits.settle_time),
@@ -390,7 +386,8 @@ class PressureOCP:
         t = np.concatenate([d["t1"], d["T"] + self.transcription.h2 * np.arange(1, self.N2 + 1)])
         Z = np.column_stack([d["Z1"], d["Z2"]])
         w_set = Z[i + 1] if len(self.problem.commands) > 1 else None
-        return as_exported(_synchronised(self.limits.continued(t, Z[i], w_set), self.limits.dead_time))
+        return as_exported(_synchronised(self.limits.with_approach(self.limits.continued(t, Z[i], w_set)),
+                                         self.limits.dead_time))
 
 
 # --------------------------------------------------------------------------
@@ -536,19 +533,22 @@ def shortest_engagement(sc: Scenario, gear: int | None, N: int | None, t_hi: flo
     except InfeasibleDesign:
         return None
     sol = _solve_with_fallbacks(P, weights_of(sc), None, [], homotopy=fallbacks)
-    return (float(P.unpack(sol.w)["T"]) + P.limits.dead_time, sol) if sol.usable else None
+    return (float(P.unpack(sol.w)["T"]) + P.limits.start_time, sol) if sol.usable else None
 
 
 @dataclass
 class _Seed:
     """A primal start for :func:`optimize_schedule` (``warm``): a solution of the same layout whose
-    multipliers belong to another objective, so they are dropped."""
+    multipliers belong to another objective, so only its primal point is used, with the cold start's
+    barrier.  (Zero multipliers with the warm start's barrier from 1e-9 failed where this solves:
+    measured on a 46.7 t railcar_laden in gear 1 at t_max 2.5 s from its 2.37 s time optimum, 26
+    iterations.)"""
 
     solution: Solution
 
     @classmethod
     def primal(cls, sol: Solution) -> _Seed:
-        return cls(replace(sol, lam_x=np.zeros_like(sol.lam_x), lam_g=np.zeros_like(sol.lam_g)))
+        return cls(sol)
 
 
 #: Longest engagement time the advice looks at, s (a launch that needs more is not one to advise).
@@ -559,60 +559,97 @@ def _verified_advice(sc: Scenario, gear: int | None, N: int | None, weights: Wei
                      solver_options: Mapping[str, OptionValue] | None, energy_limit: float | None,
                      why: str, t_ramp: float | None = None) -> str:
     """One line: why the design is infeasible and what makes it feasible, each proposal verified by an
-    optimisation the replay confirms (``why`` is the diagnosis without a verified proposal)."""
-    t_max = float(t_max or settings(sc).t_max)
-    g = gear if gear is not None else sc.gearbox.gear
-    where = f"{sc.name}, gear {g}: no schedule locks up within t_max = {t_max:g} s within the limits"
+    optimisation the replay confirms (``why`` is the diagnosis without a verified proposal).  The order of
+    the proposals is documented in docs/ocp.md ("Infeasible designs")."""
+    adv = _Advisor(sc, gear, N, weights, t_max, solver_options, energy_limit)
+    g, where = adv.gear, adv.where
+    found = adv.above_shortest(g)
+    if found is not None:
+        return (f"{where} (the shortest engagement is {found[0]:.2f} s); verified: t_max = {found[1]:g} s "
+                f"solves (--t-max {found[1]:g})")
+    for lower in range(g - 1, 0, -1):
+        if adv.solves(gear=lower, t_max=adv.t_max, fallbacks=True):
+            return f"{where}; verified: gear {lower} solves with t_max = {adv.t_max:g} s (--gear {lower})"
+    # a lower gear with a longer t_max (just above its own time optimum: cheap, from its primal point), before
+    # the ladder in this gear (every fallback: minutes where this gear cannot launch the car at all)
+    for lower in range(g - 1, 0, -1):
+        found = adv.above_shortest(lower)
+        if found is not None:
+            return (f"{where}; verified: gear {lower} solves with t_max = {found[1]:g} s (its shortest "
+                    f"engagement is {found[0]:.2f} s; --gear {lower} --t-max {found[1]:g})")
+    found = adv.ladder(t_ramp)
+    if found is not None:
+        return (f"{where} (the engagement takes at least {found[0]:.2f} s at full load); verified: "
+                f"t_max = {found[1]:g} s solves (--t-max {found[1]:g})")
+    return f"{why} (no verified remedy within t_max <= {ADVICE_T_MAX:g} s or a lower gear)"
 
-    def solves(fallbacks: bool = False, **kw: Any) -> bool:
+
+class _Advisor:
+    """The verification of the advice's proposals for one infeasible design (:func:`_verified_advice`)."""
+
+    def __init__(self, sc: Scenario, gear: int | None, N: int | None, weights: Weights, t_max: float | None,
+                 solver_options: Mapping[str, OptionValue] | None, energy_limit: float | None) -> None:
+        self.sc, self.N, self.weights = sc, N, weights
+        self.solver_options, self.energy_limit = solver_options, energy_limit
+        self.t_max = float(t_max or settings(sc).t_max)
+        self.gear = gear if gear is not None else sc.gearbox.gear
+        self.where = f"{sc.name}, gear {self.gear}: no schedule locks up within t_max = {self.t_max:g} s within " \
+                     "the limits"
+        self.t_hi = min(max(ADVICE_T_MAX, 2.0 * self.t_max), limits.MAX_ENGAGEMENT_TIME_S)
+        self.tried: set[tuple[int, float]] = set()  # (gear, t_max) already verified in vain
+
+    def solves(self, fallbacks: bool = False, **kw: Any) -> bool:
+        """Whether ``optimize_schedule(**kw)`` returns a schedule the replay confirms.  A ``t_max`` proposal
+        is verified from the time optimum's primal point only (feasible for it); a lower gear at the user's
+        ``t_max`` has no such point, so it gets every fallback."""
         try:
-            # a t_max proposal is verified from the time optimum's primal point only (feasible for it); a
-            # lower gear has no such point, so it gets every fallback
-            optimize_schedule(sc, N=N, weights=weights, solver_options=solver_options, energy_limit=energy_limit,
-                              advise=False, fallbacks=fallbacks, **kw)
+            optimize_schedule(self.sc, N=self.N, weights=self.weights, solver_options=self.solver_options,
+                              energy_limit=self.energy_limit, advise=False, fallbacks=fallbacks, **kw)
         except (InfeasibleDesign, ReplayMismatch, ModelError):
             return False
         return True
 
-    t_hi = min(max(ADVICE_T_MAX, 2.0 * t_max), limits.MAX_ENGAGEMENT_TIME_S)
-    # the time optimum, from its cold start only: a minimum-time launch rides several limits at once and,
-    # where that start fails, its fallbacks took minutes (measured: 668 s on a 54 t car in gear 2)
-    shortest = shortest_engagement(sc, g, N, t_hi, solver_options, energy_limit, fallbacks=False)
-    tried: set[float] = set()
-    if shortest is not None:
-        t_min, seed = shortest[0], _Seed.primal(shortest[1])  # the time optimum is feasible for any t >= t_min
-        for factor in (1.02, 1.1, 1.25):
-            t_try = math.ceil(factor * t_min * 10.0) / 10.0
-            if t_try > t_max and t_try not in tried:
-                tried.add(t_try)
-                if solves(gear=g, t_max=t_try, warm=seed):
-                    return (f"{where} (the shortest engagement is {t_min:.2f} s); verified: t_max = {t_try:g} s "
-                            f"solves (--t-max {t_try:g})")
-    for lower in range(g - 1, 0, -1):
-        if solves(gear=lower, t_max=t_max, fallbacks=True):
-            return f"{where}; verified: gear {lower} solves with t_max = {t_max:g} s (--gear {lower})"
-    # else (no lower gear solves) a ladder above the analytic lower bound of the engagement time (full
-    # load, stall margin)
-    lim = engagement_limits(build_drive(sc, "lamellar", g), t_max=t_max, energy_limit=energy_limit)
-    bound = lim.lockup_time_bound + lim.dead_time
-    # first the time of the fastest admissible linear ramp (when the diagnosis found one): a feasible
-    # point, which the OCP's ramp guess starts from
-    ladder = ([math.ceil(1.02 * t_ramp * 10.0) / 10.0] if t_ramp is not None else []) + [
-        math.ceil(max(factor * bound, 1.1 * t_max) * 10.0) / 10.0 for factor in (1.15, 1.4, 1.8)]
-    for t_try in ladder:
-        if t_try <= ADVICE_T_MAX and t_try not in tried:
-            tried.add(t_try)
-            if solves(gear=g, t_max=t_try, fallbacks=True):
-                return (f"{where} (the engagement takes at least {bound:.2f} s at full load); verified: "
-                        f"t_max = {t_try:g} s solves (--t-max {t_try:g})")
-    return f"{why} (no verified remedy within t_max <= {ADVICE_T_MAX:g} s or a lower gear)"
+    def _first(self, gear: int, times: list[float], **kw: Any) -> float | None:
+        """The first of ``times`` (above the user's ``t_max``, not tried yet) at which ``gear`` solves."""
+        for t_try in times:
+            if self.t_max < t_try <= ADVICE_T_MAX and (gear, t_try) not in self.tried:
+                self.tried.add((gear, t_try))
+                if self.solves(gear=gear, t_max=t_try, **kw):
+                    return t_try
+        return None
+
+    def above_shortest(self, gear: int) -> tuple[float, float] | None:
+        """``(t_min, t_max that solves)`` just above the time optimum of ``gear``, or None.  The time optimum
+        comes from its cold start only: a minimum-time launch rides several limits at once and, where that
+        start fails, its fallbacks took minutes (measured: 668 s on a 54 t car in gear 2)."""
+        shortest = shortest_engagement(self.sc, gear, self.N, self.t_hi, self.solver_options, self.energy_limit,
+                                       fallbacks=False)
+        if shortest is None:
+            return None
+        t_min = shortest[0]  # the time optimum is feasible for any t >= t_min
+        times = [math.ceil(f * t_min * 10.0) / 10.0 for f in (1.02, 1.1, 1.25)]
+        t_ok = self._first(gear, times, warm=_Seed.primal(shortest[1]))
+        return None if t_ok is None else (t_min, t_ok)
+
+    def ladder(self, t_ramp: float | None) -> tuple[float, float] | None:
+        """``(bound, t_max that solves)`` on a ladder in the design's gear: the fastest admissible linear
+        ramp's time (a feasible point the OCP's ramp guess starts from), then multiples of the analytic
+        lower bound of the engagement time (full load, stall margin)."""
+        lim = engagement_limits(build_drive(self.sc, "lamellar", self.gear), t_max=self.t_max,
+                                energy_limit=self.energy_limit)
+        bound = lim.lockup_time_bound + lim.start_time
+        times = ([math.ceil(1.02 * t_ramp * 10.0) / 10.0] if t_ramp is not None else []) + [
+            math.ceil(max(f * bound, 1.1 * self.t_max) * 10.0) / 10.0 for f in (1.15, 1.4, 1.8)]
+        t_ok = self._first(self.gear, times, fallbacks=True)
+        return None if t_ok is None else (bound, t_ok)
 
 
 def _solve_with_fallbacks(ocp: PressureOCP, weights: Weights, warm: OptimalSchedule | _Seed | None,
                           attempts: list[dict[str, Any]], homotopy: bool = True) -> Solution:
     """Solve with the documented fallbacks, each recorded in ``attempts`` (``schedule.json``):
 
-    1. a warm start from ``warm`` when given (retried cold if it fails);
+    1. a warm start from ``warm`` when given (a :class:`_Seed`: its primal point only), retried cold if it
+       fails;
     2. a cold start from the simulated ramp;
     3. a homotopy in ``t_max``: the same NLP solved with the engagement-time limit relaxed (x1.5, x2.5),
        then started from that solution's primal point at the limit asked for (the neighbour is an easy
@@ -628,7 +665,10 @@ def _solve_with_fallbacks(ocp: PressureOCP, weights: Weights, warm: OptimalSched
 
     prev = warm.solution if warm is not None else None
     if prev is not None and len(prev.w) == ocp.layout.n:
-        sol = run("warm", w0=prev.w, lam_x0=prev.lam_x, lam_g0=prev.lam_g)
+        if isinstance(warm, _Seed):
+            sol = run("primal", w0=prev.w)
+        else:
+            sol = run("warm", w0=prev.w, lam_x0=prev.lam_x, lam_g0=prev.lam_g)
         if sol.usable or not homotopy:  # without fallbacks a given start is the only one
             return sol
     sol = run("cold")

@@ -73,7 +73,7 @@ from dmu_control.design.limits import (
     settings,
     state_at_rest,
 )
-from dmu_control.model.chain import CASADI, FORWARD, STUCK
+from dmu_control.model.chain import CASADI, FORWARD, NUMPY, STUCK
 from dmu_control.model.engine import combustion_limit, governor_demand
 from dmu_control.model.powertrain import Drive
 from dmu_control.model.resistance import adhesion_limit
@@ -232,7 +232,8 @@ def pressure_command(drive: Drive, limits: EngagementLimits) -> Command:
     the break-away pressure; after lock-up it rises at that rate to the hold pressure (never above ``p_max``)."""
     return Command(role(drive, "pressure_command"), BAR, limits.kiss_pressure, limits.max_pressure,
                    limits.command_rate, limits.command_rate, "kiss pressure <= p <= p_max",
-                   "|dp/dt| <= max_pressure_rate", start=limits.breakaway_pressure,
+                   "|dp/dt| <= max_pressure_rate",
+                   start=limits.approach.command if limits.approach is not None else limits.breakaway_pressure,
                    settle_target=min(limits.hold_pressure, limits.max_pressure), settle_band=0.1 * BAR)
 
 
@@ -494,9 +495,14 @@ class EngagementProblem:
         return {"v": (0.0, 1.0, TAG_V), "w_engine": (self.limits.min_engine_speed, 10.0, TAG_ENGINE)}
 
     def initial_state(self) -> np.ndarray:
-        """``z`` at t = 0 (SI): the car at rest, every command at its start value."""
-        p0 = self.limits.breakaway_pressure
-        return self.coords.z(state_at_rest(self.drive, p0), [c.start for c in self.commands])
+        """``z`` at t = 0 (SI): the car at rest at break-away, every command at its start value."""
+        return self.coords.z(start_state(self.drive, self.limits), [c.start for c in self.commands])
+
+    @property
+    def start_energy(self) -> float:
+        """Slip energy before t = 0, J: the approach's (0 when the piston starts filled)."""
+        ap = self.limits.approach
+        return ap.slip_energy if ap is not None else 0.0
 
     def slip_floor(self, i: int, tau: np.ndarray) -> np.ndarray:
         """Lower slip limit of slip sub-phase ``i`` at its normalised times ``tau`` (0 start, 1 end), rad/s:
@@ -537,12 +543,19 @@ class EngagementProblem:
         return [(Y[ROW["slip"], :] / 10.0, np.asarray(lo) / 10.0, np.asarray(hi) / 10.0, "slip >= 0"),
                 ((Y[ROW["w_engine"], :] - w_min) / w_sc, 0.0, math.inf, tag), *self.engine_rows(Y)]
 
+    def settle_capacity_rows(self, Y: Any) -> list[tuple[Any, Any, Any, Any]]:
+        """The stuck torque within the static capacity less its reserve (``capacity_reserve``): at the
+        settle-window nodes and between them, so that the replay, whose lock-up may come a few ms earlier,
+        does not slip again on the capacity's dip (the actual pressure lags the command)."""
+        r, keep = ROW, 1.0 - self.limits.capacity_reserve
+        tag = "stuck torque <= static capacity less its reserve"
+        return [((keep * Y[r["cap"], :] - Y[r["lam"], :]) / 1e3, 0.0, math.inf, tag),
+                ((keep * Y[r["cap"], :] + Y[r["lam"], :]) / 1e3, 0.0, math.inf, tag)]
+
     def settle_node_rows(self, Y: Any) -> list[tuple[Any, Any, Any, Any]]:
         """Settle-window nodes: stuck torque within the static capacity, engine speed, adhesion."""
         r = ROW
-        rows: list[tuple[Any, Any, Any, Any]] = [
-            ((Y[r["cap"], :] - Y[r["lam"], :]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity"),
-            ((Y[r["cap"], :] + Y[r["lam"], :]) / 1e3, 0.0, math.inf, "stuck torque <= static capacity")]
+        rows = self.settle_capacity_rows(Y)
         rows += self._limit_rows(Y, self.node_bounds_settle, ("w_engine",))
         rows.append(((Y[r["adhesion"], :] - Y[r["F_traction"], :]) / 1e4, 0.0, math.inf, "traction <= adhesion"))
         return rows
@@ -555,7 +568,26 @@ class EngagementProblem:
         return [(T, 0.0, self.limits.slip_time_max, TAG_ENGAGEMENT)]
 
 
-def _slip_sub_phases(drive: Drive, coords: Coordinates, p0: float) -> list[Phase]:
+def start_state(drive: Drive, limits: EngagementLimits) -> np.ndarray:
+    """The chain state at the OCP's t = 0 (without the energy quadratures): at the end of the approach, or
+    at rest at the break-away pressure with the engine in equilibrium on the clutch's load."""
+    if limits.approach is not None:
+        return np.array(limits.approach.state)
+    return state_at_rest(drive, limits.breakaway_pressure)
+
+
+def start_slip(drive: Drive, limits: EngagementLimits) -> float:
+    """The clutch slip at the OCP's t = 0, rad/s."""
+    if limits.approach is None:
+        return float(evaluate_at_rest(drive, limits.breakaway_pressure)["slip"][role(drive, "clutch")])
+    ch = drive.chain
+    ev = ch.evaluate(NUMPY, 0.0, list(limits.approach.state), {role(drive, "pressure_command"):
+                                                                limits.approach.command},
+                     [FORWARD] * len(ch.clutches))
+    return float(ev["slip"][role(drive, "clutch")])
+
+
+def _slip_sub_phases(drive: Drive, coords: Coordinates, limits: EngagementLimits) -> list[Phase]:
     """The slip phase split at the breakpoints of the mu(slip) table.
 
     Within a sub-phase the kinetic friction is one linear piece, so the jerk
@@ -565,7 +597,7 @@ def _slip_sub_phases(drive: Drive, coords: Coordinates, p0: float) -> list[Phase
     times), exactly like the lock-up phase ends where it is zero.
     """
     clutch = role(drive, "clutch")
-    slip0 = float(evaluate_at_rest(drive, p0)["slip"][clutch])
+    slip0 = start_slip(drive, limits)
     xs = sorted(next(c for c in drive.chain.clutches if c.name == clutch).mu.x)
     inner = [b for b in xs if 0.0 < b < slip0 * (1 - 1e-3)]
     above = [b for b in xs if b >= slip0 * (1 - 1e-3)]
@@ -598,7 +630,7 @@ def engagement_problem(drive: Drive, limits: EngagementLimits, objective: str = 
     if limits.speed_request is not None:
         commands.append(speed_request_command(drive, limits))
     coords = Coordinates(drive, commands)
-    slip = _slip_sub_phases(drive, coords, limits.breakaway_pressure)
+    slip = _slip_sub_phases(drive, coords, limits)
     f2, out2 = phase_model(drive, coords, True)
     settle = Phase("settle", True, f2, out2, duration=limits.settle_time)
     prob = EngagementProblem(drive, limits, coords, slip, settle, Objective(objective, limits.references))

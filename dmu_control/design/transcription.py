@@ -391,6 +391,8 @@ class Transcription:
         res, q = self.G2(zs, C, self.settle_rates, self.h2)
         out = self.problem.settle.out
         rows = self.problem.settle_node_rows(out(C[L.last], self.settle_rates))
+        for j in range(d - 1):  # the capacity between the nodes too (Radau's last point is the node)
+            rows += self.problem.settle_capacity_rows(out(C[j * nz:(j + 1) * nz], self.settle_rates))
         exprs, lo, hi, tg = _rows_of(rows, N2)
         ng0 = nz * d
         ks = N + np.arange(N2)
@@ -446,7 +448,7 @@ class Transcription:
                 tags.append((nodes, tag))
         E = L.index("E", 0, np.arange(self.N + 1))
         lbx[E], ubx[E] = 0.0, lim.slip_energy / E_SC
-        ubx[E[0]] = 0.0
+        lbx[E[0]] = ubx[E[0]] = prob.start_energy / E_SC  # what the approach dissipated (0 without one)
         return tags
 
     # -- read-back ------------------------------------------------------------------
@@ -534,9 +536,9 @@ class Transcription:
         """Decision vector sampled from a simulated (ramp) start-up that locks up at ``t_lock``."""
         L, prob = self.layout, self.problem
         co = prob.coords
-        dead = prob.limits.dead_time  # the simulation's clock is the command's; the OCP's the valve's
-        t = res.t - dead
-        t_lock = t_lock - dead
+        t0 = prob.limits.start_time  # the OCP's t = 0 on the simulation's (the command's) clock
+        t = res.t - t0
+        t_lock = t_lock - t0
         keep = np.concatenate([[True], np.diff(t) > 0])
         t, X = t[keep], res.x[:, keep]
         # a command the seeding simulation did not vary (the engine-speed request) is at its start value

@@ -145,7 +145,9 @@ def test_optimum_does_not_depend_on_small_changes_of_the_seed(laden, noise):
 
 
 def test_collocation_degree_2_and_3_agree(laden):
-    # degree 2 is the default for speed; the cost changes by well under the N-refinement tolerance
+    # degree 2 is the default for speed; the cost changes by well under the N-refinement tolerance (1 %).
+    # Measured at N = 50: 0.10 % without the settle window's capacity reserve, 0.24 % with it (it binds at
+    # degree 2's one inner point, not at degree 3's two)
     c = {}
     for deg in (2, 3):
         sc = dataclasses.replace(laden, optimization=dataclasses.replace(laden.optimization, collocation_degree=deg))
@@ -153,7 +155,7 @@ def test_collocation_degree_2_and_3_agree(laden):
         r = P.solve(O.Weights())
         assert r.success and P.d == deg
         c[deg] = r.f
-    assert abs(c[2] - c[3]) <= 2e-3 * c[3]
+    assert abs(c[2] - c[3]) <= 4e-3 * c[3]
 
 
 def test_breakaway_pressure_balances_the_rolling_resistance(laden):
@@ -319,10 +321,43 @@ def test_oversized_problems_are_refused_by_the_api_and_the_scenario(laden, tmp_p
         load(bad)
 
 
-def test_a_fill_phase_is_refused_by_the_optimiser_with_one_line(laden):
-    from dmu_control.core.errors import InputError
+@pytest.fixture(scope="module")
+def filled(laden):
+    """railcar_laden with a fill phase (an empty piston at the start) and its optimum."""
+    sc = dataclasses.replace(laden, hydraulics=dataclasses.replace(laden.hydraulics, fill_time=0.12,
+                                                                   fill_pressure=4e5))
+    return sc, O.optimize_schedule(sc, N=40)
 
-    sc = dataclasses.replace(laden, hydraulics=dataclasses.replace(laden.hydraulics, fill_time=0.2,
-                                                                   fill_pressure=3e5))
-    with pytest.raises(InputError, match=r"hydraulics\.fill_time"):
-        O.optimize_schedule(sc, N=20)
+
+def test_with_a_fill_phase_the_approach_is_the_analytic_lag_of_a_ramp_from_the_kiss_point(filled):
+    from dmu_control.design.limits import engagement_limits
+
+    sc, _ = filled
+    drive = build_drive(sc, "lamellar")
+    lim = engagement_limits(drive)
+    ap = lim.approach
+    h, pk = sc.hydraulics, sc.clutch.kiss_pressure
+    # after the fill pulse the chamber is at the kiss point; the command ramps at the approach rate from it,
+    # so the first-order lag gives p = pk + r (t - tau (1 - exp(-t / tau))), t from the pulse's end
+    t = ap.time - h.dead_time - h.fill_time
+    tau = h.time_constant
+    p = pk + ap.rate * (t - tau * (1.0 - np.exp(-t / tau)))
+    i = 2 * drive.chain.n_clusters + [a.name for a in drive.chain.aux].index("p_clutch")
+    assert ap.state[i] == pytest.approx(p, rel=1e-6)
+    # the car breaks away when the chamber reaches (about) the break-away pressure; the clutch slipped meanwhile
+    assert ap.state[i] == pytest.approx(lim.breakaway_pressure, rel=0.02)
+    assert ap.slip_energy > 1.0 and ap.command == pytest.approx(pk + ap.rate * t)
+    assert lim.start_time == ap.time and lim.slip_time_max == pytest.approx(lim.t_max - ap.time)
+
+
+def test_with_a_fill_phase_the_schedule_starts_at_the_command_and_the_replay_confirms_it(filled):
+    sc, r = filled
+    h, pk = sc.hydraulics, sc.clutch.kiss_pressure
+    s = r.schedule
+    assert s.t_s[0] == 0.0 and s.p_pa[0] == pytest.approx(pk)  # from the command (hidden by the pulse), not p0
+    assert r.validation["ok"], r.validation["failures"]
+    # the approach's slip energy is in the prediction: the replay (from the empty piston) agrees to < 2 J
+    assert r.limits.approach.slip_energy > 10.0
+    assert abs(r.replay_full["slip_energy_J"] - r.metrics["slip_energy_J"]) < 2.0
+    # the engagement counts from the command: after the approach, and the replay locks up within an interval
+    assert r.metrics["engagement_time_s"] > r.limits.approach.time > h.dead_time + h.fill_time
