@@ -35,9 +35,10 @@ IPOPT_OPTIONS: dict[str, Any] = {
     # MUMPS's own (permuting) scaling of the KKT matrix: off.  It took ~2/3 of each factorisation and made
     # IPOPT's path worse (N = 50 cold from the ramp: 10 instead of 127 iterations with it off).
     "mumps_permuting_scaling": 0, "mumps_scaling": 0,
-    # QAMD ordering: its analysis phase (repeated at every solve) took 38 ms at N = 200 with the default
-    # ordering; a warm re-solve 61 instead of 124 ms
-    "mumps_pivot_order": 6,
+    # AMF ordering: the two-phase transcription at N = 200 (4463 variables, its global durations and energy
+    # dense columns of the KKT matrix) solved cold in 0.72 s and warm in 0.18 s with it, 1.0 s and 0.31 s with
+    # QAMD (6), 1.2 s and 0.32 s with AMD (0); orders 4, 5 and 7 were slower still
+    "mumps_pivot_order": 2,
     # no least-squares estimate of the constraint multipliers at the start (one KKT factorisation less) and no
     # residual checks of the search direction (MUMPS solves the exact-Hessian KKT systems accurately; the
     # iterates are the same without the checks).  Bound multipliers from mu as well saved another iteration
