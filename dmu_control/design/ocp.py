@@ -322,6 +322,12 @@ class PressureOCP:
         tr["t"] = tr["t"] + self.limits.start_time
         return tr
 
+    def _min_engine_speed(self, tr: Mapping[str, np.ndarray]) -> float:
+        """The lowest engine speed of the launch, rad/s: over the nodes and, with a fill phase, the approach."""
+        w_min = float(np.min(tr["w_engine"]))
+        lead = self.limits.approach
+        return w_min if lead is None else min(w_min, lead.min_engine_speed)
+
     def cost_terms(self, w: np.ndarray) -> dict[str, float]:
         """The unweighted cost terms of a decision vector (``jerk_integral_m2_s5``, ``slip_energy_J``, ...)."""
         return self.transcription.cost_terms(w)
@@ -344,7 +350,7 @@ class PressureOCP:
             "passenger_peak_abs_jerk_m_s3": float(np.max(np.abs(tr["jerk"]))),
             "passenger_rms_jerk_m_s3": math.sqrt(max(Jj, 0.0) / (T + self.limits.settle_time)),
             "accel_step_at_lockup_m_s2": abs(float(a2 - tr["a_before_lockup"][0])),
-            "min_engine_speed_rpm": float(np.min(tr["w_engine"]) / RPM),
+            "min_engine_speed_rpm": self._min_engine_speed(tr) / RPM,
             "adhesion_utilisation": float(np.max(np.abs(tr["F_traction"]) / tr["adhesion"])),
             "clutch_temperature_rise_K": E / cl.thermal_mass if cl.thermal_mass > 0 else None,
             "max_interval_s": float(np.max(np.diff(d["t1"]))),
