@@ -349,13 +349,16 @@ def _spring_tree(ch: Any, ref: int) -> dict[int, tuple[int, float, float]]:
 
 
 def phase_model(drive: Drive, coords: Coordinates, stuck: bool,
-                mu_piece: int | None = None) -> tuple[ca.Function, ca.Function]:
+                mu_piece: int | None = None, extra: Sequence[str] = ()) -> tuple[ca.Function, ca.Function]:
     """``f(z, u) -> (z_dot, q)`` and ``out(z, u) -> OUTPUTS`` with the launch clutch stuck or sliding (SX).
 
     ``q`` (:data:`QUADRATURES`): the integrands of the slip energy and of the
     jerk cost, integrated by the collocation's quadrature rule (not as states).
     ``mu_piece``: the launch clutch slides on this linear piece of its mu
-    table, continued beyond the breakpoints.
+    table, continued beyond the breakpoints.  ``extra``: chain inputs that
+    become a third argument ``w`` of both functions (a controller's estimator
+    reads the load torque ``Mr`` that way); without them the chain's nominal
+    input values hold.
     """
     ch = drive.chain
     clutch = role(drive, "clutch")
@@ -365,7 +368,8 @@ def phase_model(drive: Drive, coords: Coordinates, stuck: bool,
     modes = [FORWARD] * len(names)
     if stuck:
         modes[names.index(clutch)] = STUCK
-    inputs = coords.inputs(s)
+    w_in = ca.SX.sym("w", len(extra))
+    inputs = {**coords.inputs(s), **{name: w_in[i] for i, name in enumerate(extra)}}
     ev = ch.evaluate(CASADI, 0.0, coords.to_chain(s), inputs, modes,
                      mu_piece=None if mu_piece is None else {clutch: mu_piece})
     outs = drive.outputs(CASADI, ev)
@@ -391,8 +395,9 @@ def phase_model(drive: Drive, coords: Coordinates, stuck: bool,
                      outs["F_traction"], adhesion_limit(drive.scenario.vehicle, v), lam, ev["cap"][clutch], a,
                      jerk, outs["P_slip"], outs["Mc"], outs["p"], outs["p_cmd"], w_set, demand, reserve,
                      a_drive, jerk_drive)
-    return (ca.Function("f", [s, u], [ca.vertcat(*sdot), ca.vertcat(e_slip, jerk**2)]),
-            ca.Function("out", [s, u], [out]))
+    args = [s, u, w_in] if extra else [s, u]
+    return (ca.Function("f", args, [ca.vertcat(*sdot), ca.vertcat(e_slip, jerk**2)]),
+            ca.Function("out", args, [out]))
 
 
 def governor_margins(drive: Drive, env: Any) -> tuple[Any, Any]:
