@@ -54,6 +54,8 @@ def test_samples_are_reproducible_and_inside_their_ranges(laden):
         v = np.array([s[key] for s in a])
         lo, hi = getattr(spec, key)
         assert lo <= v.min() and v.max() <= hi and np.ptp(v) > 0.3 * (hi - lo)
+    dead = np.array([s["dead_time_s"] for s in a])
+    assert spec.dead_time[0] <= dead.min() and dead.max() <= spec.dead_time[1] and np.ptp(dead) > 0.01
     assert set(a[0]) == set(PARAM_COLUMNS)
 
 
@@ -102,7 +104,7 @@ def test_failure_criteria_flag_what_they_say(laden):
 
 def test_closed_loop_cuts_failures_and_spread(laden):
     """Over the same 8 sampled vehicles the controller fails less and scatters less than the schedule."""
-    setup = setup_study(laden, default_schedule(laden))
+    setup = setup_study(laden, default_schedule(laden), loops=("open", "closed"))
     rows = evaluate_samples(setup, draw_samples(laden, 8, 3), workers=2)
     s = summarize(rows)
     c = s["comparison"]
@@ -117,17 +119,26 @@ def test_closed_loop_cuts_failures_and_spread(laden):
 def test_cli_same_seed_gives_identical_samples(tmp_path, schedule_csv):
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     base = ["robustness", "railcar_laden", "--schedule", str(schedule_csv), "--samples", "3", "--quiet"]
+    # the same seed gives the same study, NMPC sensor noise included, on one worker or two
     assert main([*base, "--seed", "5", "--workers", "1", "--out", str(a)]) == 0
     assert main([*base, "--seed", "5", "--workers", "2", "--out", str(b)]) == 0
-    assert main([*base, "--seed", "6", "--workers", "2", "--out", str(c)]) == 0
+    assert main([*base, "--seed", "6", "--workers", "2", "--controllers", "open", "--out", str(c)]) == 0
     ta = (a / "samples.csv").read_bytes()
     assert ta == (b / "samples.csv").read_bytes()
-    assert ta != (c / "samples.csv").read_bytes()
+    params = [list(csv.DictReader(p.read_text().splitlines()))[0]["mass_kg"] for p in (a / "samples.csv",
+                                                                                      c / "samples.csv")]
+    assert params[0] != params[1]
     rows = list(csv.DictReader(ta.decode().splitlines()))
     assert len(rows) == 3 and rows[0]["sample"] == "0"
     summary = json.loads((a / "summary.json").read_text())
     assert summary["schedule_source"].startswith("file:")
-    assert summary["n_samples"] == 3 and set(summary["loops"]) == {"open", "closed"}
+    assert summary["n_samples"] == 3 and set(summary["loops"]) == {"open", "closed", "pi", "nmpc"}
+    assert summary["loops"]["pi"] == summary["loops"]["closed"]
+    for loop in ("open", "pi", "nmpc"):
+        v = summary["loops"][loop]
+        ok = sum(r[f"{'closed' if loop == 'pi' else loop}_success"] == "True" for r in rows)
+        assert v["success_rate"] == pytest.approx(ok / 3)
+        assert summary["comparison"][f"success_rate_{loop}"] == v["success_rate"]
     for f in ("distributions.png", "distributions.svg", "lockup_vs_mass.png", "schedule.csv"):
         assert (a / f).is_file()
 
@@ -136,6 +147,19 @@ def test_schedule_file_is_used(laden, schedule_csv):
     s, src = resolve_schedule(laden, str(schedule_csv))
     assert src == f"file:{schedule_csv}"
     assert s.p_pa == pytest.approx(default_schedule(laden).p_pa, rel=1e-9)
+
+
+def test_cli_controllers_choose_the_loops(tmp_path, schedule_csv, capsys):
+    out = tmp_path / "o"
+    assert main(["robustness", "railcar_laden", "--schedule", str(schedule_csv), "--samples", "2", "--quiet",
+                 "--controllers", "open,pi", "--workers", "1", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["loops"]) == {"open", "closed", "pi"} and summary["controllers"] == ["open", "pi"]
+    header = (out / "samples.csv").read_text().splitlines()[0].split(",")
+    assert "closed_success" in header and not any(h.startswith("nmpc_") for h in header)
+    assert main(["robustness", "railcar_laden", "--controllers", "open,mpc", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "--controllers" in err and "mpc" in err and not (tmp_path / "x").exists()
 
 
 def test_cli_rejects_bad_sample_count(capsys, tmp_path):
@@ -147,7 +171,7 @@ def test_cli_rejects_bad_sample_count(capsys, tmp_path):
 @pytest.mark.slow
 def test_forty_samples_as_documented(laden):
     """The study of docs/robustness.md section 4 (scenario ramp, 40 samples, seed 0)."""
-    setup = setup_study(laden, default_schedule(laden))
+    setup = setup_study(laden, default_schedule(laden), loops=("open", "closed"))
     s = summarize(evaluate_samples(setup, draw_samples(laden, 40, 0), workers=2))
     o, c = s["loops"]["open"], s["loops"]["closed"]
     assert o["failure_rate"] == 1.0 and c["failure_rate"] <= 0.2
@@ -174,9 +198,10 @@ def test_report_section(laden, tmp_path):
         md = to_markdown("t", [sec])
     table = next(b for b in sec.blocks if isinstance(b, Table))
     summary = json.loads((tmp_path / "r" / "figures" / "robustness_summary.json").read_text())
-    assert [r[0] for r in table.rows] == ["open", "closed"]
-    for row in table.rows:
-        assert row[1] == f"{summary['loops'][row[0]]['failure_rate']:.0%}"
+    assert [r[0] for r in table.rows] == ["open loop", "PI loop", "NMPC loop"]
+    for row, loop in zip(table.rows, ("open", "closed", "nmpc"), strict=True):
+        assert row[1] == f"{summary['loops'][loop]['success_rate']:.0%}"
+        assert row[2] == f"{summary['loops'][loop]['failure_rate']:.0%}"
     figs = [b.path for b in sec.blocks if isinstance(b, Figure)]
     assert all((tmp_path / "r" / p).is_file() for p in figs) and len(figs) == 2
     assert "Robustness" in md

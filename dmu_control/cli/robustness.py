@@ -1,4 +1,5 @@
-"""``dmu-control robustness SCENARIO [--schedule FILE.csv] [--samples N] [--seed S] --out DIR``."""
+"""``dmu-control robustness SCENARIO [--schedule FILE.csv] [--samples N] [--seed S] [--controllers open,pi,nmpc]
+--out DIR``."""
 
 from __future__ import annotations
 
@@ -23,8 +24,16 @@ def _count(name: str, minimum: int):
     return conv
 
 
+def _controllers(text: str) -> tuple[str, ...]:
+    names = tuple(c.strip() for c in text.split(",") if c.strip())
+    bad = [c for c in names if c not in ("open", "pi", "nmpc")]
+    if not names or bad:
+        raise argparse.ArgumentTypeError(f"--controllers: {', '.join(bad) or 'empty'}: use any of open, pi, nmpc")
+    return names
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("robustness", help="uncertainty study, open vs closed loop: samples.csv, summary.json, "
+    p = sub.add_parser("robustness", help="uncertainty study, open loop vs PI vs NMPC: samples.csv, summary.json, "
                                           "figures")
     add_scenario_arg(p)
     p.add_argument("--schedule", metavar="FILE.csv", default=None,
@@ -32,6 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--samples", type=bounded_int("--samples", 1, MAX_ROBUSTNESS_SAMPLES), default=200,
                    help=f"number of samples, 1..{MAX_ROBUSTNESS_SAMPLES} (default 200)")
     p.add_argument("--seed", type=bounded_int("--seed", 0, 2**63 - 1), default=0, help="random seed (default 0)")
+    p.add_argument("--controllers", type=_controllers, default=("open", "pi", "nmpc"), metavar="LIST",
+                   help="comma-separated controllers: any of open, pi, nmpc (default all three)")
     p.add_argument("--workers", type=_count("--workers", 1), default=None,
                    help="local worker processes (default and at most: the number of CPUs)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -50,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         Uncertainty,
         draw_samples,
         evaluate_samples,
+        loops_of,
         resolve_schedule,
         sample_columns,
         setup_study,
@@ -59,17 +71,19 @@ def run(args: argparse.Namespace) -> int:
     sc = load_scenario(args)
     from dmu_control.closedloop.control_loop import make_controller
 
-    make_controller(sc)  # the closed loop's preconditions, before any expensive work (one-line error)
+    loops = loops_of(args.controllers)
+    if "closed" in loops or "nmpc" in loops:
+        make_controller(sc)  # the closed loop's preconditions, before any expensive work (one-line error)
     progress(args, f"robustness of {sc.name}: {args.samples} samples, seed {args.seed}")
     schedule, source = resolve_schedule(sc, args.schedule)
     progress(args, f"schedule: {source}")
     spec, crit = Uncertainty(), Criteria()
-    setup = setup_study(sc, schedule, criteria=crit)
+    setup = setup_study(sc, schedule, criteria=crit, loops=loops)
     samples = draw_samples(sc, args.samples, args.seed, spec)
     bar = ProgressBar("samples", len(samples), quiet=args.quiet)
     rows = evaluate_samples(setup, samples, workers=workers(args, len(samples)), progress=bar)
-    summary = summarize(rows)
-    cols = sample_columns()
+    summary = summarize(rows, loops)
+    cols = sample_columns(loops)
     import dataclasses
 
     summary.update({
@@ -83,19 +97,21 @@ def run(args: argparse.Namespace) -> int:
                      "stall_speed_rpm": sc.engine.stall_speed * 30 / 3.141592653589793,
                      "max_temperature_rise_K": sc.clutch.max_temperature_rise if sc.clutch else None,
                      "max_slip_energy_J": sc.clutch.max_slip_energy if sc.clutch else None},
-        "controller": {**dataclasses.asdict(setup.design),
-                       "profile": dataclasses.asdict(make_profile(setup))},
+        "controllers": list(args.controllers),
+        "controller": ({**dataclasses.asdict(setup.design), "profile": dataclasses.asdict(make_profile(setup))}
+                       if "closed" in loops else None),
+        "nmpc": dataclasses.asdict(setup.nmpc_settings) if "nmpc" in loops else None,
         "provenance": provenance(sc),
     })
     with staged_output(args.out, "robustness") as st:
         st.write_text("samples.csv", csv_text({c: ["" if r[c] is None else r[c] for r in rows] for c in cols}))
         st.write_json("summary.json", summary)
         st.write_text("schedule.csv", to_csv_text(schedule))
-        distribution_figure(rows, st.path("distributions"), sc)
-        scatter_figure(rows, st.path("lockup_vs_mass"))
-    c = summary.get("comparison", {})
-    progress(args, f"wrote {args.out}/samples.csv, summary.json, distributions.png; failure rate open "
-             f"{c.get('failure_rate_open', float('nan')):.0%}, closed {c.get('failure_rate_closed', float('nan')):.0%}")
+        distribution_figure(rows, st.path("distributions"), sc, loops)
+        scatter_figure(rows, st.path("lockup_vs_mass"), loops)
+    rates = ", ".join(f"{name} {summary['loops'][loop]['success_rate']:.0%}" for name, loop in
+                      (("open", "open"), ("pi", "closed"), ("nmpc", "nmpc")) if loop in summary["loops"])
+    progress(args, f"wrote {args.out}/samples.csv, summary.json, distributions.png; success rate {rates}")
     return 0
 
 

@@ -16,16 +16,24 @@ column                    what                                         default r
 ``kiss_error_bar``        actual minus nominal kiss point, bar         -0.3 .. +0.3
                           (``clutch.kiss_pressure_error``: the control
                           unit's adaptation error)
+``dead_time_s``           hydraulic dead time, s                       0 .. 0.03
 ========================  ===========================================  ==========================
 
 Draws come from ``numpy.random.default_rng(seed)`` as one ``(N, 7)`` block of
 uniforms, row by row, so sample ``i`` is the same whatever ``N`` is and the
-same seed gives a byte-identical ``samples.csv``.
+same seed gives a byte-identical ``samples.csv``; the dead time comes from a
+second stream, ``default_rng([seed, 1])``, so the first seven columns are those
+of a study without it.
 
-Each sample is simulated twice on the same compiled plant: *open loop* (the
-schedule, sampled and held by the 10 ms ECU) and *closed loop*
-(:class:`~dmu_control.closedloop.control_loop.SlipController`, whose feedforward is
-learned once on the nominal scenario).  Failure criteria per run:
+Each sample is simulated on the same compiled plant under each controller
+(``--controllers``, default all three): *open* (the schedule, sampled and held
+by the 10 ms ECU), *pi* (the slip controller
+:class:`~dmu_control.closedloop.control_loop.SlipController`, whose feedforward
+is learned once on the nominal scenario; its columns and summary keys keep the
+name ``closed``, and ``summary.json`` lists it as ``loops.pi`` too) and *nmpc*
+(:class:`~dmu_control.closedloop.nmpc.NmpcController`: model-predictive control
+with an extended Kalman filter on noisy, quantised speed sensors, built from
+the nominal car).  Failure criteria per run:
 
 * ``no_lockup``: the clutch has not locked by ``t_max`` (default the
   design's longest engagement time ``optimization.t_max``, 6 s unless the
@@ -45,6 +53,9 @@ learned once on the nominal scenario).  Failure criteria per run:
 * ``thermal``: the plate temperature or its rise, the slip energy or the
   specific slip energy / power exceed the clutch's limits
   (:func:`~dmu_control.studies.compare.limit_reasons`).
+
+A run is a ``success`` when it fails none of these and the passengers' peak
+|acceleration| is within ``comfort.accel_limit`` too (every comfort limit).
 """
 
 from __future__ import annotations
@@ -65,6 +76,14 @@ from dmu_control.closedloop.control_loop import (
     make_controller,
     run_closed_loop,
 )
+from dmu_control.closedloop.nmpc import (
+    EngagementReference,
+    NmpcController,
+    NmpcSettings,
+    make_nmpc,
+    nominal_reference,
+    reference_t_max,
+)
 from dmu_control.config.provenance import portable_path
 from dmu_control.config.scenario import Optimization, Scenario
 from dmu_control.core.units import BAR, RPM
@@ -77,17 +96,31 @@ from dmu_control.studies.compare import limit_reasons
 
 #: Columns of the sampled parameters in ``samples.csv`` (in order).
 PARAM_COLUMNS: tuple[str, ...] = ("mass_kg", "mu_factor", "mu_slope_factor", "engine_torque_factor",
-                                  "lag_factor", "grade", "kiss_error_bar")
+                                  "lag_factor", "grade", "kiss_error_bar", "dead_time_s")
 #: Per-loop metric columns (prefixed ``open_`` / ``closed_`` in ``samples.csv``).
 METRIC_COLUMNS: tuple[str, ...] = ("lockup_time_s", "passenger_filtered_peak_abs_jerk_m_s3",
                                    "passenger_peak_abs_accel_m_s2", "peak_abs_jerk_m_s3", "peak_abs_accel_m_s2",
                                    "min_engine_speed_rpm", "slip_energy_J", "clutch_temperature_rise_K",
-                                   "adhesion_utilisation", "failed", "failure")
+                                   "adhesion_utilisation", "failed", "failure", "success")
 #: Failure criteria, in the order they are listed in a ``failure`` cell.
 FAILURES: tuple[str, ...] = ("no_lockup", "stall", "jerk", "adhesion", "thermal")
-#: Loops compared by default: ``open`` (the schedule, sampled and held by the ECU) and ``closed``.
-#: ``schedule`` (the continuous schedule, no ECU) is the cheapest evaluation, used by the benchmark.
-LOOPS: tuple[str, ...] = ("open", "closed")
+#: Loops compared by default: ``open`` (the schedule, sampled and held by the ECU), ``closed`` (the PI slip
+#: controller) and ``nmpc``.  ``schedule`` (the continuous schedule, no ECU) is the cheapest evaluation, used
+#: by the benchmark.
+LOOPS: tuple[str, ...] = ("open", "closed", "nmpc")
+#: Controller names (``--controllers``) and their loop keys.
+CONTROLLERS: dict[str, str] = {"open": "open", "pi": "closed", "nmpc": "nmpc"}
+
+
+def loops_of(controllers: Sequence[str]) -> tuple[str, ...]:
+    """The loop keys of controller names (:data:`CONTROLLERS`), in the order given, without repeats."""
+    out: list[str] = []
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ValueError(f"unknown controller {c!r} (use {', '.join(CONTROLLERS)})")
+        if CONTROLLERS[c] not in out:
+            out.append(CONTROLLERS[c])
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -101,6 +134,7 @@ class Uncertainty:
     lag_factor: tuple[float, float] = (0.5, 2.0)
     grade: tuple[float, float] = (0.0, 0.04)
     kiss_error_bar: tuple[float, float] = (-0.3, 0.3)
+    dead_time: tuple[float, float] = (0.0, 0.03)
 
 
 @dataclass(frozen=True)
@@ -122,7 +156,8 @@ def draw_samples(sc: Scenario, n: int, seed: int, spec: Uncertainty = Uncertaint
     """``n`` parameter samples (dicts keyed by :data:`PARAM_COLUMNS`), reproducible by ``seed``."""
     if n < 0:
         raise ValueError("the number of samples must be >= 0")
-    u = np.random.default_rng(seed).random((n, len(PARAM_COLUMNS)))
+    u = np.random.default_rng(seed).random((n, 7))
+    u_dead = np.random.default_rng([seed, 1]).random(n)
     m0 = sc.vehicle.mass
 
     def lin(x: float, r: tuple[float, float]) -> float:
@@ -130,7 +165,7 @@ def draw_samples(sc: Scenario, n: int, seed: int, spec: Uncertainty = Uncertaint
         return float(r[0] + (r[1] - r[0]) * float(x))
 
     out = []
-    for row in u:
+    for row, u_d in zip(u, u_dead, strict=True):
         out.append({
             "mass_kg": m0 * lin(row[0], spec.mass_factor),
             "mu_factor": lin(row[1], spec.mu_factor),
@@ -140,6 +175,7 @@ def draw_samples(sc: Scenario, n: int, seed: int, spec: Uncertainty = Uncertaint
                                                       math.log(spec.lag_factor[1]))))),
             "grade": lin(row[5], spec.grade),
             "kiss_error_bar": lin(row[6], spec.kiss_error_bar),
+            "dead_time_s": lin(u_d, spec.dead_time),
         })
     return out
 
@@ -156,7 +192,7 @@ def apply_sample(sc: Scenario, s: dict[str, float]) -> Scenario:
                         mu_factor=tuple(1.0 + (f - 1.0) * slope for f in cl.mu_factor),
                         kiss_pressure_error=cl.kiss_pressure_error + s.get("kiss_error_bar", 0.0) * BAR)
     e = dc.replace(e, full_load_torque=tuple(m * s["engine_torque_factor"] for m in e.full_load_torque))
-    h = dc.replace(h, time_constant=h.time_constant * s["lag_factor"])
+    h = dc.replace(h, time_constant=h.time_constant * s["lag_factor"], dead_time=s.get("dead_time_s", h.dead_time))
     return dc.replace(sc, vehicle=v, clutch=cl, engine=e, hydraulics=h)
 
 
@@ -210,6 +246,7 @@ def engagement_metrics(res: SimulationResult, sc: Scenario, criteria: Criteria =
         "adhesion_utilisation": m["adhesion_utilisation"],
         "failed": bool(fails),
         "failure": ";".join(fails),
+        "success": not fails and (sc.comfort is None or float(np.max(np.abs(a_p[w]))) <= sc.comfort.accel_limit),
         "comfort_jerk_exceeded": jerk_p > sc.comfort.jerk_limit,
     }
 
@@ -232,6 +269,8 @@ class StudySetup:
     loops: tuple[str, ...] = LOOPS
     rtol: float = STUDY_RTOL
     output_step: float = STUDY_OUTPUT_STEP
+    nmpc_reference: EngagementReference | None = None
+    nmpc_settings: NmpcSettings = field(default_factory=NmpcSettings)
 
     def t_end(self, sc: Scenario) -> float:
         """Simulated time: up to ``t_max`` plus the jerk window (nothing later is judged)."""
@@ -246,10 +285,25 @@ def setup_study(sc: Scenario, schedule: PressureSchedule, *, design: ControllerD
     criteria = criteria or Criteria()
     ff = (learn_feedforward(sc, schedule, design, rtol=rtol, output_step=output_step)
           if "closed" in loops else schedule)
-    return StudySetup(sc, schedule, ff, design, criteria, tuple(loops), rtol, output_step)
+    ref = nominal_reference(sc, t_max=reference_t_max(sc, NmpcSettings()))[0] if "nmpc" in loops else None
+    return StudySetup(sc, schedule, ff, design, criteria, tuple(loops), rtol, output_step, ref)
 
 
-def evaluate_sample(setup: StudySetup, sample: dict[str, float]) -> dict[str, Any]:
+_NMPC: dict[tuple[str, float], NmpcController] = {}
+
+
+def _nmpc_of(setup: StudySetup, sample: int) -> NmpcController:
+    """The study's NMPC (built once per process from the nominal car; its sensor noise seeded by the sample)."""
+    assert setup.nmpc_reference is not None
+    key = (setup.scenario.name, setup.nmpc_reference.lockup_time)
+    ctrl = _NMPC.get(key)
+    if ctrl is None:
+        ctrl = _NMPC[key] = make_nmpc(setup.scenario, settings=setup.nmpc_settings, reference=setup.nmpc_reference)
+    ctrl.estimator.sensors = dc.replace(ctrl.estimator.sensors, seed=sample)
+    return ctrl
+
+
+def evaluate_sample(setup: StudySetup, sample: dict[str, float], index: int = 0) -> dict[str, Any]:
     """One row of ``samples.csv``: the parameters and each loop's metrics.
 
     Both loops run on the same compiled plant (built once per sample).  A run
@@ -265,6 +319,7 @@ def evaluate_sample(setup: StudySetup, sample: dict[str, float]) -> dict[str, An
         "open": lambda: SchedulePlayer(setup.schedule, setup.design.sample_time, sc.hydraulics.dead_time),
         # the controller knows only the nominal car
         "closed": lambda: make_controller(setup.scenario, setup.schedule, setup.design, setup.feedforward),
+        "nmpc": lambda: _nmpc_of(setup, index),
     }
     for loop in setup.loops:
         try:
@@ -283,7 +338,7 @@ def evaluate_sample(setup: StudySetup, sample: dict[str, float]) -> dict[str, An
     return row
 
 
-def _evaluate_indexed(args: tuple[StudySetup, dict[str, float]]) -> dict[str, Any]:
+def _evaluate_indexed(args: tuple[StudySetup, dict[str, float], int]) -> dict[str, Any]:
     return evaluate_sample(*args)
 
 
@@ -293,7 +348,7 @@ def evaluate_samples(setup: StudySetup, samples: Sequence[dict[str, float]], *, 
     """Rows for ``samples`` (in order), on ``workers`` processes or a Dask cluster."""
     from dmu_control.studies.study import parallel_map
 
-    rows = parallel_map(_evaluate_indexed, [(setup, s) for s in samples], workers=workers,
+    rows = parallel_map(_evaluate_indexed, [(setup, s, i) for i, s in enumerate(samples)], workers=workers,
                         scheduler=scheduler, progress=progress)
     out = []
     for i, r in enumerate(rows):
@@ -319,9 +374,12 @@ def _stats(x: Sequence[float | None]) -> dict[str, Any]:
             "p95": float(np.percentile(v, 95)), "max": float(v.max())}
 
 
-def summarize(rows: Sequence[dict[str, Any]], loops: Sequence[str] = LOOPS) -> dict[str, Any]:
-    """Summary statistics, failure rates and the open- vs closed-loop comparison."""
+def summarize(rows: Sequence[dict[str, Any]], loops: Sequence[str] | None = None) -> dict[str, Any]:
+    """Summary statistics, failure and success rates and the comparison of the loops (default: those the rows
+    hold)."""
     n = len(rows)
+    if loops is None:
+        loops = [lp for lp in (*LOOPS, "schedule") if not rows or f"{lp}_failed" in rows[0]]
     out: dict[str, Any] = {"n_samples": n, "loops": {}}
     for loop in loops:
         fails = [str(r[f"{loop}_failure"] or "") for r in rows]
@@ -330,6 +388,7 @@ def summarize(rows: Sequence[dict[str, Any]], loops: Sequence[str] = LOOPS) -> d
         comfort = [r[f"{loop}_comfort_jerk_exceeded"] for r in rows]
         out["loops"][loop] = {
             "failure_rate": (sum(bool(r[f"{loop}_failed"]) for r in rows) / n) if n else None,
+            "success_rate": (sum(bool(r.get(f"{loop}_success")) for r in rows) / n) if n else None,
             "failure_rates": rates,
             "comfort_jerk_exceeded_rate": (sum(bool(c) for c in comfort) / n) if n else None,
             "statistics": {k: _stats([r[f"{loop}_{k}"] for r in rows])
@@ -355,6 +414,12 @@ def summarize(rows: Sequence[dict[str, Any]], loops: Sequence[str] = LOOPS) -> d
             and all((cmp[f"{k}_std_closed"] or 0.0) < (cmp[f"{k}_std_open"] or math.inf)
                     for k in ("lockup_time_s", "passenger_filtered_peak_abs_jerk_m_s3")))
         out["comparison"] = cmp
+    if "closed" in out["loops"]:
+        out["loops"]["pi"] = out["loops"]["closed"]  # the controller's name (``--controllers pi``)
+    if n:
+        out.setdefault("comparison", {}).update(
+            {f"success_rate_{name}": out["loops"][loop]["success_rate"] for name, loop in CONTROLLERS.items()
+             if loop in out["loops"]})
     return out
 
 

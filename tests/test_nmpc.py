@@ -1,0 +1,156 @@
+"""Model-predictive clutch control: the prediction model is the chain's, the estimator finds what the car
+hides, the closed loop matches the offline optimum on the nominal car and never ends on a failed QP."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses as dc
+import json
+
+import numpy as np
+import pytest
+
+from dmu_control.cli import main
+from dmu_control.closedloop.control_loop import closed_loop_simulator
+from dmu_control.closedloop.nmpc import (
+    Sensors,
+    launch_cost,
+    make_nmpc,
+    nominal_reference,
+    run_nmpc,
+)
+from dmu_control.config.scenario import load, resolve
+from dmu_control.core.units import BAR, RPM
+from dmu_control.studies.robustness import apply_sample
+
+NOMINAL = {"mass_kg": 48000.0, "mu_factor": 1.0, "mu_slope_factor": 1.0, "engine_torque_factor": 1.0,
+           "lag_factor": 1.0, "grade": 0.0, "kiss_error_bar": 0.0, "dead_time_s": 0.02}
+
+
+@pytest.fixture(scope="module")
+def laden():
+    return load(resolve("railcar_laden"))
+
+
+@pytest.fixture(scope="module")
+def optimum(laden):
+    """The nominal pressure-only optimum (t_max of the scenario) and its replay as the reference."""
+    return nominal_reference(laden)
+
+
+@pytest.fixture(scope="module")
+def nominal_run(laden, optimum):
+    ref, _ = optimum
+    ctrl = make_nmpc(laden, reference=ref)
+    return run_nmpc(laden, ctrl, ref.lockup_time + 1.0), ctrl
+
+
+def test_the_prediction_model_is_the_plant_on_the_nominal_car(laden, optimum):
+    """Open loop, the reference's own command, no sensor noise: the controller's RK4 model of the chain and the
+    event-exact plant agree on the slip and the speeds while it slides (one definition, two evaluations)."""
+    ref, _ = optimum
+    ctrl = make_nmpc(laden, reference=ref)
+    m = ctrl.estimator.model
+    z, d = m.scaled_start(), np.zeros(2)
+    ts = ctrl.sample_time
+    sim = closed_loop_simulator(dc.replace(laden, hydraulics=dc.replace(laden.hydraulics, dead_time=0.0)))
+    log, sent = [], []
+
+    class Probe:
+        sample_time = ts
+
+        def reset(self):
+            pass
+
+        def __call__(self, t, y):
+            nonlocal z
+            if sent:
+                z = m.step(ts, z, sent[-1], d)[0]
+            log.append((t, y["slip"], m.outputs(z, d)[0][1], y["n1"], m.outputs(z, d)[0][0]))
+            sent.append(float(np.interp(t, ref.t, ref.command)) / BAR)
+            return {"p_cmd": sent[-1] * BAR}
+
+    sim.run(ref.lockup_time - 0.5, controller=Probe())
+    L = np.array(log)
+    assert np.max(np.abs(L[:, 1] - L[:, 2])) < 0.05  # rad/s of slip (94 rad/s at the start)
+    assert np.max(np.abs(L[:, 3] - L[:, 4])) < 0.3 * RPM * 10
+
+
+def test_nominal_launch_matches_the_offline_optimum(laden, optimum, nominal_run):
+    """On the nominal car the closed loop locks up with the reference and its cost (the optimum's weighted
+    jerk, slip energy and time, evaluated on both launches alike) is within 5 % of the optimum's."""
+    ref, opt = optimum
+    run, _ = nominal_run
+    t_lock = run.result.lockup_time()
+    assert t_lock is not None and abs(t_lock - ref.lockup_time) < 0.15
+    c_opt, c_mpc = launch_cost(opt.result, laden), launch_cost(run.result, laden)
+    assert c_mpc == pytest.approx(c_opt, rel=0.05)
+    assert run.fallbacks == 0 and len(run.steps) > 100
+    assert all(s.iterations == 1 for s in run.steps)  # the real-time iteration
+    # the estimator finds nothing to correct on the nominal car
+    assert abs(run.estimates["pressure_offset_bar"]) < 0.15 and abs(run.estimates["load_torque_Nm"]) < 150.0
+
+
+def test_estimator_finds_the_kiss_point_error_and_the_grade(laden, optimum):
+    """A car whose kiss point is 0.3 bar higher needs 0.3 bar more command for the same torque: the estimated
+    offset is about -0.3 bar.  On a 2 % grade the load on the clutch output shaft is m g grade R / i_t."""
+    ref, _ = optimum
+    ctrl = make_nmpc(laden, reference=ref)
+    kiss = run_nmpc(apply_sample(laden, {**NOMINAL, "kiss_error_bar": 0.3}), ctrl, ref.lockup_time + 0.5)
+    assert kiss.estimates["pressure_offset_bar"] == pytest.approx(-0.3, abs=0.12)
+    grade = run_nmpc(apply_sample(laden, {**NOMINAL, "grade": 0.02}), ctrl, ref.lockup_time + 0.5)
+    v = laden.vehicle
+    expected = v.mass * 9.81 * 0.02 * v.wheel_radius / laden.i_t()
+    assert grade.estimates["load_torque_Nm"] == pytest.approx(expected, rel=0.25)
+    assert abs(grade.estimates["pressure_offset_bar"]) < 0.15
+
+
+def test_a_failed_qp_keeps_the_shifted_plan_and_the_launch_goes_on(laden, optimum, monkeypatch):
+    ref, _ = optimum
+    ctrl = make_nmpc(laden, reference=ref)
+    qp = ctrl.nmpc.qp
+    calls = {"n": 0}
+
+    def flaky(**kw):
+        calls["n"] += 1
+        if calls["n"] % 7 == 0:
+            raise RuntimeError("simulated QP failure")
+        return qp(**kw)
+
+    flaky.stats = qp.stats  # type: ignore[attr-defined]
+    monkeypatch.setattr(ctrl.nmpc, "qp", flaky)
+    run = run_nmpc(laden, ctrl, ref.lockup_time + 1.0)
+    assert run.fallbacks > 10
+    assert all(s.status.startswith("qp failed") for s in run.steps if s.status != "success")
+    assert run.result.lockup_time() is not None
+
+
+def test_sensors_are_seeded_and_quantised():
+    s = Sensors(seed=3)
+    y = {"n1": 94.2, "slip": 50.0, "v": 1.0, "p": 3e5}
+    a = s.measure(np.random.default_rng(3), y)
+    b = s.measure(np.random.default_rng(3), y)
+    assert np.array_equal(a, b) and a.size == 3
+    q = a[:2] / s.speed_resolution
+    assert np.allclose(q, np.round(q))
+    assert Sensors(pressure_sensor=True).measure(np.random.default_rng(0), y).size == 4
+    assert np.all(Sensors().sigma() > 0)
+
+
+def test_cli_mpc_writes_its_contract(tmp_path):
+    out = tmp_path / "m"
+    assert main(["mpc", "railcar_laden", "--sample", "2", "--seed", "0", "--out", str(out), "--quiet"]) == 0
+    for f in ("timeseries.csv", "mpc_steps.csv", "metrics.json", "mpc.png", "mpc.svg"):
+        assert (out / f).is_file(), f
+    rows = list(csv.DictReader((out / "mpc_steps.csv").read_text().splitlines()))
+    assert list(rows[0]) == ["t_s", "solve_s", "iterations", "status"] and len(rows) > 100
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["sample"] == 2 and m["sample_parameters"]["dead_time_s"] >= 0.0
+    assert m["nmpc"]["fallbacks"] == sum(r["status"] != "success" for r in rows)
+    assert set(m["estimates"]) == {"pressure_offset_bar", "load_torque_Nm"}
+
+
+def test_cli_mpc_bad_sample_is_one_line(capsys, tmp_path):
+    assert main(["mpc", "railcar_laden", "--sample", "-1", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "--sample" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
