@@ -125,8 +125,7 @@ def test_cli_same_seed_gives_identical_samples(tmp_path, schedule_csv):
     assert main([*base, "--seed", "6", "--workers", "2", "--controllers", "open", "--out", str(c)]) == 0
     ta = (a / "samples.csv").read_bytes()
     assert ta == (b / "samples.csv").read_bytes()
-    params = [list(csv.DictReader(p.read_text().splitlines()))[0]["mass_kg"] for p in (a / "samples.csv",
-                                                                                      c / "samples.csv")]
+    params = [next(iter(csv.DictReader((d / "samples.csv").read_text().splitlines())))["mass_kg"] for d in (a, c)]
     assert params[0] != params[1]
     rows = list(csv.DictReader(ta.decode().splitlines()))
     assert len(rows) == 3 and rows[0]["sample"] == "0"
