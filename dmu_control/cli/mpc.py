@@ -1,4 +1,5 @@
-"""``dmu-control mpc SCENARIO [--sample K --seed S] --out DIR``: one closed-loop NMPC launch."""
+"""``dmu-control mpc SCENARIO [--sample K --seed S] [--launches N] --out DIR``: a closed-loop NMPC launch (or a
+sequence of launches of one car that learns its kiss-point offset)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ from dmu_control.cli._common import add_scenario_arg, bounded_int, check_out, lo
 from dmu_control.core.limits import MAX_ROBUSTNESS_SAMPLES
 
 ORDER = 72
+#: Most launches of one adaptation sequence.
+MAX_LAUNCHES = 100
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -18,6 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    metavar="K", help="run on sample K of the robustness study (default: the nominal car)")
     p.add_argument("--seed", type=bounded_int("--seed", 0, 2**63 - 1), default=0,
                    help="the study's random seed (default 0, as robustness)")
+    p.add_argument("--launches", type=bounded_int("--launches", 1, MAX_LAUNCHES), default=1, metavar="N",
+                   help=f"launches of the same car, the kiss-point offset learnt from one to the next "
+                        f"(launches.csv; the other files are the last launch's), 1..{MAX_LAUNCHES} (default 1)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.set_defaults(func=run)
@@ -48,6 +54,13 @@ def run(args: argparse.Namespace) -> int:
     ctrl = make_nmpc(sc)
     crit = Criteria()
     t_end = crit.t_max_of(sc) + crit.window
+    seq = []
+    if args.launches > 1:
+        from dmu_control.studies.adaptation import adapt_launches, next_prior
+
+        seq = adapt_launches(plant, ctrl, args.launches - 1, t_end)
+        ctrl.estimator.prior_offset = next_prior(seq[-1].prior_offset_bar, seq[-1].estimated_offset_bar)
+    prior = ctrl.estimator.prior_offset
     run_ = run_nmpc(plant, ctrl, t_end)
     res = run_.result
     from dmu_control.sim.metrics import compute_metrics
@@ -69,6 +82,16 @@ def run(args: argparse.Namespace) -> int:
                      "reference_lockup_time_s": run_.reference.lockup_time},
             "estimates": run_.estimates, "provenance": provenance(sc)})
         mpc_figure(run_, st.path("mpc"), f"{sc.name}" + (f", sample {args.sample}: " if sample else ": "))
+        if args.launches > 1:
+            from dmu_control.studies.adaptation import Launch
+
+            last = Launch(args.launches, prior, run_.estimates["pressure_offset_bar"],
+                          run_.estimates["load_torque_Nm"], judged["lockup_time_s"],
+                          judged["passenger_filtered_peak_abs_jerk_m_s3"], judged["slip_energy_J"],
+                          bool(judged["success"]))
+            rows = [*seq, last]
+            st.write_text("launches.csv", csv_text({f.name: [getattr(r, f.name) for r in rows]
+                                                    for f in dataclasses.fields(Launch)}))
     lk = metrics["lockup_time_s"]
     tt = run_.step_times()
     progress(args, f"wrote {args.out}/timeseries.csv, mpc_steps.csv, metrics.json, mpc.png"

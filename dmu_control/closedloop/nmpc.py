@@ -394,11 +394,16 @@ class Estimator:
         self.R = np.diag(sensors.sigma() ** 2)
         self.rows = [0, 1, 2] + ([3] if sensors.pressure_sensor else [])
         self.P0 = np.diag([1e-8] * nz + [offset_sigma**2, (load_sigma) ** 2])
+        #: The pressure offset a launch starts from, bar (learnt from earlier launches: :func:`adapt_launches`).
+        self.prior_offset = 0.0
+        #: Its standard deviation, bar (smaller once learnt).
+        self.prior_sigma = offset_sigma
         self.reset()
 
     def reset(self) -> None:
-        self.x = np.r_[self.model.scaled_start(), 0.0, 0.0]
+        self.x = np.r_[self.model.scaled_start(), self.prior_offset, 0.0]
         self.P = self.P0.copy()
+        self.P[self.model.nz, self.model.nz] = self.prior_sigma**2
 
     @property
     def z(self) -> np.ndarray:
@@ -717,3 +722,4 @@ def launch_cost(res: SimulationResult, sc: Scenario) -> float:
     energy = float(compute_metrics(res)["slip_energy_J"])
     return (w.w_jerk * jerk_int / refs.jerk_integral + w.w_energy * energy / refs.slip_energy
             + w.w_time * t_lock / refs.time)
+
