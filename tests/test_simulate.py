@@ -317,3 +317,26 @@ def test_a_longer_run_reproduces_a_shorter_one():
     assert ms[0]["lockup_time_s"] + sc.optimization.settle_time < 5.3
     for k in ("lockup_time_s", "peak_abs_jerk_m_s3", "rms_jerk_m_s3", "passenger_rms_jerk_m_s3", "slip_energy_J"):
         assert ms[1][k] == ms[0][k] and ms[2][k] == ms[0][k], k
+
+
+def test_event_location_converges_where_the_integrated_event_function_jumps():
+    """Near a root the integrated event function is continuous only to the integrator's accuracy: a jump of
+    1e-5 where it crosses made Newton creep by 9e-9 s per iteration (an NMPC launch: 'event location did not
+    converge').  The bracket is halved when Newton stops halving it."""
+    from dmu_control.sim.events import locate
+
+    c, slope = 0.00075006541883333635, -11.59
+
+    def g_of(H):  # the integrated g: a jump at its root and, past it, 1 % of the model's rate
+        return 1e-5 + slope * (H - c) if H <= c else -1e-7 + 0.01 * slope * (H - c)
+
+    class Mode:
+        def g_and_rate(self, t, x, uh):
+            return np.array([g_of(float(x[0]))]), np.array([slope])
+
+    def step(ta, xa, H, uh, w):
+        return np.array([H]), np.zeros(1)
+
+    H, x, _ = locate(Mode(), step, 5.212, np.zeros(1), np.zeros(0), (-np.inf, np.inf), 0,
+                     g_of(0.0), 0.002, g_of(0.002))
+    assert abs(H - c) <= 1e-12 and x[0] == H

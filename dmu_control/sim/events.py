@@ -39,7 +39,13 @@ def locate(m: Mode, step: Any, ta: float, xa: np.ndarray, uh: np.ndarray, w: tup
     lo, hi, glo, ghi = 0.0, Hb, ga, gb
     xtol = 1e-14 * max(1.0, ta)
     H = lo + (hi - lo) * glo / (glo - ghi)
-    for _ in range(100):
+    # Guard against stagnation: the integrated g is continuous in H only to the integrator's accuracy
+    # (a variable-length call), so near the root it may jump by ~1e-5 and Newton or the secant then creeps
+    # towards it by steps far below the bracket (measured: 100 iterations short of 5e-14 s in an NMPC launch).
+    # When four iterations have not halved the bracket, the next point is its midpoint (Newton converges in
+    # about three, so the usual path is unchanged).
+    width, since = hi - lo, 0
+    for _ in range(200):
         if not lo < H < hi:
             H = 0.5 * (lo + hi)
         xe, dq = step(ta, xa, H, uh, w)
@@ -55,8 +61,12 @@ def locate(m: Mode, step: Any, ta: float, xa: np.ndarray, uh: np.ndarray, w: tup
         if gi == 0.0 or hi - lo <= xtol or abs(dH) <= xtol:
             return H, xe, dq
         H_new = H + dH
-        if not lo < H_new < hi:  # Newton left the bracket: bisect
+        since += 1
+        if hi - lo <= 0.5 * width:
+            width, since = hi - lo, 0
+        if since >= 4 or not lo < H_new < hi:  # no progress, or Newton left the bracket: bisect
             H_new = 0.5 * (lo + hi)
+            since = 0 if since >= 4 else since
         elif abs(dH) > 0.5 * (hi - lo):  # a long Newton step: the secant on the bracket instead
             H_new = lo + (hi - lo) * glo / (glo - ghi)
         H = H_new
