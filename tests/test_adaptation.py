@@ -25,7 +25,9 @@ def test_a_car_with_a_high_kiss_point_is_learnt_over_launches():
     sc = load(resolve("railcar_laden"))
     ref, _ = nominal_reference(sc)
     ctrl = make_nmpc(sc, reference=ref)
-    seq = adapt_launches(apply_sample(sc, HIGH_KISS), ctrl, 3, ref.lockup_time + 0.5)
+    run = adapt_launches(apply_sample(sc, HIGH_KISS), ctrl, 3, ref.lockup_time + 0.5)
+    seq = run.launches
+    assert run.last.estimates["pressure_offset_bar"] == seq[-1].estimated_offset_bar
     assert [L.launch for L in seq] == [1, 2, 3] and seq[0].prior_offset_bar == 0.0
     est = [L.estimated_offset_bar for L in seq]
     assert all(-0.4 < e < -0.15 for e in est)  # the kiss point is 0.3 bar high: less torque per bar

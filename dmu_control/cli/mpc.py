@@ -54,14 +54,14 @@ def run(args: argparse.Namespace) -> int:
     ctrl = make_nmpc(sc)
     crit = Criteria()
     t_end = crit.t_max_of(sc) + crit.window
-    seq = []
+    seq = None
     if args.launches > 1:
-        from dmu_control.studies.adaptation import adapt_launches, next_prior
+        from dmu_control.studies.adaptation import adapt_launches
 
-        seq = adapt_launches(plant, ctrl, args.launches - 1, t_end)
-        ctrl.estimator.prior_offset = next_prior(seq[-1].prior_offset_bar, seq[-1].estimated_offset_bar)
-    prior = ctrl.estimator.prior_offset
-    run_ = run_nmpc(plant, ctrl, t_end)
+        seq = adapt_launches(plant, ctrl, args.launches, t_end)
+        run_ = seq.last
+    else:
+        run_ = run_nmpc(plant, ctrl, t_end)
     res = run_.result
     from dmu_control.sim.metrics import compute_metrics
 
@@ -82,15 +82,10 @@ def run(args: argparse.Namespace) -> int:
                      "reference_lockup_time_s": run_.reference.lockup_time},
             "estimates": run_.estimates, "provenance": provenance(sc)})
         mpc_figure(run_, st.path("mpc"), f"{sc.name}" + (f", sample {args.sample}: " if sample else ": "))
-        if args.launches > 1:
+        if seq is not None:
             from dmu_control.studies.adaptation import Launch
 
-            last = Launch(args.launches, prior, run_.estimates["pressure_offset_bar"],
-                          run_.estimates["load_torque_Nm"], judged["lockup_time_s"],
-                          judged["passenger_filtered_peak_abs_jerk_m_s3"], judged["slip_energy_J"],
-                          bool(judged["success"]))
-            rows = [*seq, last]
-            st.write_text("launches.csv", csv_text({f.name: [getattr(r, f.name) for r in rows]
+            st.write_text("launches.csv", csv_text({f.name: [getattr(r, f.name) for r in seq.launches]
                                                     for f in dataclasses.fields(Launch)}))
     lk = metrics["lockup_time_s"]
     tt = run_.step_times()

@@ -400,6 +400,11 @@ class Estimator:
         self.prior_sigma = offset_sigma
         self.reset()
 
+    def forget(self) -> None:
+        """Drop what earlier launches taught (:func:`~dmu_control.studies.adaptation.adapt_launches`): the
+        pressure-offset prior back to 0 with its initial spread."""
+        self.prior_offset, self.prior_sigma = 0.0, float(self.P0[self.model.nz, self.model.nz]) ** 0.5
+
     def reset(self) -> None:
         self.x = np.r_[self.model.scaled_start(), self.prior_offset, 0.0]
         self.P = self.P0.copy()
@@ -472,6 +477,7 @@ class Nmpc:
         D = np.eye(M) - np.eye(M, k=-1)  # command differences (the first against the previous command)
         self.D = D
         self.plan: np.ndarray | None = None
+        self.solved = np.zeros(M)
 
     def reset(self) -> None:
         self.plan = None
@@ -526,6 +532,7 @@ class Nmpc:
                 break
         if status == "success":
             self.plan = plan
+        self.solved = self.plan.copy()  # the plan applied from t0 (a failed QP: the previous one, shifted)
         # shift by one sample for the next call (piecewise constant plan on intervals of h)
         idx = np.minimum(((np.arange(M) * h + s.sample_time) / h + 1e-9).astype(int), M - 1)
         out = float(self.plan[0])
@@ -614,13 +621,10 @@ class NmpcController:
         return {"p_cmd": p * BAR}
 
     def _predicted_slip(self, z: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """The slip now and along the plan just solved (before its shift), rad/s."""
         m = self.nmpc
-        plan = m.plan if m.plan is not None else np.zeros(m.M)
-        out = [m.model.outputs(z, d)[0][1]]
-        for k in range(m.M):
-            z = m.model.step(m.h, z, float(plan[k]), d)[0]
-            out.append(m.model.outputs(z, d)[0][1])
-        return np.array(out)
+        Y, _ = m.model.rollout(m.h, z, m.solved, d)
+        return np.r_[m.model.outputs(z, d)[0][1], Y[:, 1]]
 
     @property
     def estimates(self) -> dict[str, float]:

@@ -270,8 +270,11 @@ def approach(drive: Drive, p0: float) -> Approach | None:
     d = build_drive(sc, drive.variant, drive.gear, schedule=sched)
     t_end = h.dead_time + t_top + 5.0 * h.time_constant + 0.1
     res = Simulator(d, adaptive=False).run(t_end)
-    brake = d.names.get("rolling", "rolling")
-    moves = [e.t for e in res.events if e.element == brake and e.mode == "forward"]
+    # break-away: the static running resistance (a brake to ground, role "resistance") starts to slide; a car
+    # without one rolls as soon as the clutch carries torque, at the end of the fill pulse
+    held = {c.name for c in d.chain.clutches if c.b is None and c.role == "resistance"}
+    moves = ([e.t for e in res.events if e.element in held and e.mode == "forward"] if held
+             else [h.dead_time + h.fill_time])
     if not moves:
         raise InfeasibleDesign(f"{sc.name}, gear {drive.gear}: the car does not break away after the fill "
                                f"pulse with the command rising to p_max = {pm / BAR:g} bar")

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from dmu_control.closedloop.nmpc import NmpcController, run_nmpc
+from dmu_control.closedloop.nmpc import MpcRun, NmpcController, run_nmpc
 from dmu_control.config.scenario import Scenario
 from dmu_control.core.errors import ModelError
 from dmu_control.studies.robustness import Criteria, engagement_metrics
 
-__all__ = ["LEARNING_GAIN", "Launch", "adapt_launches", "next_prior"]
+__all__ = ["LEARNING_GAIN", "Adaptation", "Launch", "adapt_launches", "next_prior"]
 
 #: Share of the difference between a launch's estimate and its prior that the next prior takes.
 LEARNING_GAIN = 0.7
@@ -35,8 +35,16 @@ class Launch:
     success: bool
 
 
+@dataclass
+class Adaptation:
+    """A sequence of launches (:func:`adapt_launches`): a :class:`Launch` each, and the last launch's run."""
+
+    launches: list[Launch]
+    last: MpcRun
+
+
 def adapt_launches(plant: Scenario, controller: NmpcController, n: int, t_end: float, *,
-                   gain: float = LEARNING_GAIN, learnt_sigma: float = 0.1) -> list[Launch]:
+                   gain: float = LEARNING_GAIN, learnt_sigma: float = 0.1) -> Adaptation:
     """``n`` launches of one car, the kiss-point (pressure) offset learnt from one launch to the next.
 
     After each launch the estimator's offset at lock-up updates the prior of the next one,
@@ -46,7 +54,7 @@ def adapt_launches(plant: Scenario, controller: NmpcController, n: int, t_end: f
     if n < 1:
         raise ModelError("adapt_launches: at least one launch")
     est = controller.estimator
-    est.prior_offset, est.prior_sigma = 0.0, est.P0[est.model.nz, est.model.nz] ** 0.5
+    est.forget()
     out = []
     for k in range(n):
         prior = est.prior_offset
@@ -57,4 +65,4 @@ def adapt_launches(plant: Scenario, controller: NmpcController, n: int, t_end: f
                           m["passenger_filtered_peak_abs_jerk_m_s3"], m["slip_energy_J"], bool(m["success"])))
         est.prior_offset = next_prior(prior, e["pressure_offset_bar"], gain)
         est.prior_sigma = learnt_sigma
-    return out
+    return Adaptation(out, run)

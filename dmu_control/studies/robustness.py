@@ -301,7 +301,7 @@ def _nmpc_of(setup: StudySetup, sample: int) -> NmpcController:
         ctrl = _NMPC[key] = make_nmpc(setup.scenario, settings=setup.nmpc_settings, reference=setup.nmpc_reference)
     est = ctrl.estimator
     est.sensors = dc.replace(est.sensors, seed=sample)
-    est.prior_offset, est.prior_sigma = 0.0, float(est.P0[est.model.nz, est.model.nz]) ** 0.5  # nothing learnt
+    est.forget()  # every sampled car is a new one
     return ctrl
 
 
