@@ -143,7 +143,7 @@ def test_rolling_resistance_holds_a_car_at_rest():
 
 def test_grade_pulls_the_car_back():
     sc = shipped("railcar_laden")
-    up = dataclasses.replace(sc, vehicle=dataclasses.replace(sc.vehicle, grade=0.02, davis_a=0.0))
+    up = dataclasses.replace(sc, vehicle=dataclasses.replace(sc.vehicle, grade=0.02, davis_a=0.0, hill_hold=False))
     d = build_drive(up, "flexible", engine_model=False)
     ev = d.chain.evaluate(NUMPY, 0.0, list(np.zeros(d.chain.nx)), {}, [])
     F = float(d.outputs(NUMPY, ev)["Mr"]) * d.i_t / up.vehicle.wheel_radius

@@ -182,6 +182,9 @@ def test_missing_key_and_section():
     ("clutch", "surfaces", 2**80, "plausible"),
     ("optimization", "energy_reserve", 1.0, "share in [0, 1)"),
     ("optimization", "energy_reserve", -0.01, "share in [0, 1)"),
+    ("vehicle", "hill_hold_margin", 0.8, "at least 1"),
+    ("vehicle", "hill_hold", "yes", "true or false"),
+    ("vehicle", "hill_hold_release_time", "0 s", "positive"),
 ])
 def test_bad_values_name_key_and_reason(section, key, value, reason):
     e = _err(_mutated(lambda d: d[section].__setitem__(key, value)))

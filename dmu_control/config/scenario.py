@@ -182,6 +182,12 @@ class Vehicle:
                                         check="ge0")
     traction_link_damping: float = _f("lin_damping", "longitudinal damping bogies -> carbody", default=0.0,
                                       check="ge0")
+    hill_hold: bool = _f("bool", "hill-start aid: on an uphill grade a brake holds the car at rest and is "
+                         "released as the engine's torque signal builds up the drive force", default=False)
+    hill_hold_margin: float = _f("dimensionless", "the hill-start brake's capacity at rest, as a multiple of the "
+                                 "grade force", default=1.2, check="ge1")
+    hill_hold_release_time: float = _f("time", "time constant of the hill-start brake's release (brake cylinder)",
+                                       default=0.3, check="gt0")
 
 
 @dataclass(frozen=True, kw_only=True)

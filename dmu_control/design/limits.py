@@ -270,11 +270,14 @@ def approach(drive: Drive, p0: float) -> Approach | None:
     d = build_drive(sc, drive.variant, drive.gear, schedule=sched)
     t_end = h.dead_time + t_top + 5.0 * h.time_constant + 0.1
     res = Simulator(d, adaptive=False).run(t_end)
-    # break-away: the static running resistance (a brake to ground, role "resistance") starts to slide; a car
-    # without one rolls as soon as the clutch carries torque, at the end of the fill pulse
+    # break-away: every static running resistance (a brake to ground, role "resistance": the rolling
+    # resistance, a hill-start brake) slides; a car without one rolls as soon as the clutch carries torque,
+    # at the end of the fill pulse
     held = {c.name for c in d.chain.clutches if c.b is None and c.role == "resistance"}
-    moves = ([e.t for e in res.events if e.element in held and e.mode == "forward"] if held
-             else [h.dead_time + h.fill_time])
+    first = {n: min((e.t for e in res.events if e.element == n and e.mode == "forward"), default=math.inf)
+             for n in held}
+    moves = ([max(first.values())] if held and max(first.values()) < math.inf
+             else [] if held else [h.dead_time + h.fill_time])
     if not moves:
         raise InfeasibleDesign(f"{sc.name}, gear {drive.gear}: the car does not break away after the fill "
                                f"pulse with the command rising to p_max = {pm / BAR:g} bar")

@@ -58,6 +58,7 @@ of ``a`` and ``a_passenger`` (:attr:`Drive.derivatives`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -67,7 +68,7 @@ from dmu_control.config.scenario import Scenario, check_gear
 from dmu_control.core.errors import ScenarioError
 from dmu_control.core.units import BAR, RPM
 from dmu_control.model.chain import NUMPY as _NUM
-from dmu_control.model.chain import Backend, Chain, ChainBuilder, Table1D
+from dmu_control.model.chain import Backend, Chain, ChainBuilder, Env, Table1D
 from dmu_control.model.engine import (
     SPEED_REQUEST,
     drag_fn,
@@ -84,7 +85,7 @@ from dmu_control.model.hydraulics import (
     fill_volume,
     pressure_lag_fn,
 )
-from dmu_control.model.resistance import smooth_resistance_force
+from dmu_control.model.resistance import grade_force, smooth_resistance_force
 from dmu_control.model.schedule import PressureSchedule
 
 Variant = Literal["flexible", "lamellar", "lamellar-paper", "converter"]
@@ -414,6 +415,8 @@ def rest_state(drive: Drive, pressure: float) -> np.ndarray:
         x[i0 + aux.index(integ)] = integral
     if tlag:
         x[i0 + aux.index(tlag)] = torque
+    if drive.names.get("hill_hold"):
+        x[i0 + aux.index("hill_release")] = hill_release_at_rest(sc, torque, drive.i_t)
     if drive.names.get("coupling_to") in ("drum", "pump"):
         x[chain.cluster_of[chain.inertia_index(drive.names["coupling_to"])]] = drum
     return x
@@ -472,6 +475,56 @@ def _resistance(b: ChainBuilder, sc: Scenario) -> None:
         a_force = veh.davis_a
         b.brake("rolling", "vehicle", normal_force=lambda bk, env: a_force + 0.0 * env.t,
                 mu=Table1D.constant(1.0), cgeo=R, peak=1.0, role="resistance")
+
+
+#: Largest drive demand (wheel force over the hill-start brake's capacity) its release state follows.
+_RELEASE_CAP = 2.0
+
+
+def hill_release_at_rest(sc: Scenario, torque: float, i_t: float) -> float:
+    """The hill-start brake's released share with the car at rest and the engine delivering ``torque`` (N m)
+    for long enough: its release state's equilibrium (0 without a hill-start brake)."""
+    f_hold = sc.vehicle.hill_hold_margin * grade_force(sc.vehicle)
+    if f_hold <= 0.0:
+        return 0.0
+    return min(max(torque, 0.0) * i_t / sc.vehicle.wheel_radius / f_hold, _RELEASE_CAP)
+
+
+def _hill_hold(b: ChainBuilder, sc: Scenario, signal: Callable[[Backend, Env], Any], i_t: float,
+               torque0: float, names: dict[str, str | None]) -> None:
+    """The hill-start brake ``hill_hold`` and its release state ``hill_release`` (``vehicle.hill_hold``,
+    uphill grades only).
+
+    At rest the brake can hold ``hill_hold_margin`` x the grade force (the
+    control unit knows the grade and, from the load weighing of the
+    suspension, the mass).  It is released as the drive force builds up: the
+    released share ``r`` follows the wheel force the engine's torque signal
+    would give through the gear (``M_e i_t / R``, relative to that capacity,
+    at most :data:`_RELEASE_CAP`, so that a drive force above the capacity
+    vents the cylinder completely in finite time) with the brake cylinder's
+    time constant, and never decreases
+    (the brake is not applied again once it has let go, whatever the
+    governor does later).  The brake's normal force is the capacity times
+    ``max(1 - r, 0)``; ``r`` starts at its equilibrium on the engine's start torque
+    ``torque0``.  While the clutch force is below the grade force the brake
+    holds the car; the car moves off when the clutch force exceeds the grade
+    force by what is left of the brake, so that its acceleration starts from
+    zero (no roll-back, no step).
+    """
+    veh = sc.vehicle
+    f_hold = veh.hill_hold_margin * grade_force(veh)
+    if not veh.hill_hold or f_hold <= 0.0:
+        return
+    R, tau = veh.wheel_radius, veh.hill_hold_release_time
+    names["hill_hold"] = "hill_hold"
+
+    def release_rate(bk: Backend, env: Env) -> Any:
+        demand = bk.fmin(bk.fmax(signal(bk, env), 0.0) * (i_t / R) / f_hold, _RELEASE_CAP)
+        return bk.fmax(demand - env.aux("hill_release"), 0.0) / tau
+
+    b.aux_state("hill_release", hill_release_at_rest(sc, torque0, i_t), release_rate)
+    b.brake("hill_hold", "vehicle", normal_force=lambda bk, env: f_hold * bk.fmax(1.0 - env.aux("hill_release"), 0.0),
+            mu=Table1D.constant(1.0), cgeo=R, peak=1.0, role="resistance")
 
 
 def _lamellar_clutch(b: ChainBuilder, sc: Scenario, schedule: PressureSchedule, names: dict[str, str | None],
@@ -540,8 +593,10 @@ def _converter_launch(b: ChainBuilder, sc: Scenario, schedule: PressureSchedule,
 
 
 def _engine(b: ChainBuilder, sc: Scenario, variant: str, schedule: PressureSchedule | None,
-            names: dict[str, str | None], engine_model: bool, load0: float = 0.0) -> None:
-    """Governor, torque lag, drag map and the engine's torque source (the paper's torque source from rest)."""
+            names: dict[str, str | None], engine_model: bool, load0: float = 0.0
+            ) -> Callable[[Backend, Env], Any]:
+    """Governor, torque lag, drag map and the engine's torque source (the paper's torque source from rest);
+    returns the source's torque law (the engine's torque signal)."""
     e = sc.engine
     idealised = variant in FROM_REST
     w0 = 0.0 if idealised else e.initial_speed
@@ -550,8 +605,11 @@ def _engine(b: ChainBuilder, sc: Scenario, variant: str, schedule: PressureSched
         names["engine_drag"] = "engine_drag"
     if not engine_model:
         names["engine_model"] = "input"
-        b.torque("engine_torque", "engine", lambda bk, env: env.u("Mk"), role="engine")
-        return
+
+        def signal(bk: Backend, env: Env) -> Any:
+            return env.u("Mk")
+        b.torque("engine_torque", "engine", signal, role="engine")
+        return signal
     names["engine_model"] = "governed"
     w_set0 = schedule.w_set[0] if schedule is not None and schedule.w_set is not None else e.speed_setpoint
     integral0, torque0, _ = _start_equilibrium(sc, w0, w_set0, load0)
@@ -571,7 +629,11 @@ def _engine(b: ChainBuilder, sc: Scenario, variant: str, schedule: PressureSched
     b.input(SPEED_REQUEST, e.speed_setpoint)
     names["speed_request"] = SPEED_REQUEST
     base = engine_torque_fn(e, "engine", integ, lag_state=lag, idealised=idealised)
-    b.torque("engine_torque", "engine", lambda bk, env: base(bk, env) + env.u("Mk"), role="engine")
+
+    def torque(bk: Backend, env: Env) -> Any:
+        return base(bk, env) + env.u("Mk")
+    b.torque("engine_torque", "engine", torque, role="engine")
+    return torque
 
 
 def build_drive(
@@ -653,10 +715,12 @@ def build_drive(
             load0 = start_load(sc, variant, float(schedule.p_pa[0]), w0)
             clutch_in = _lamellar_clutch(b, sc, schedule, names, w0, _start_equilibrium(sc, w0, 0.0, load0)[2])
     names["clutch_in"] = clutch_in
-    _engine(b, sc, variant, schedule if variant != "flexible" else None, names, engine_model, load0)
+    signal = _engine(b, sc, variant, schedule if variant != "flexible" else None, names, engine_model, load0)
     # Mr is defined on the clutch output shaft (paper: converted to shaft 3a).
     b.torque("Mr_input", "gearbox_in", lambda bk, env: -env.u("Mr"), role="resistance")
     if resistance_model:
         _resistance(b, sc)
+        torque0 = _start_equilibrium(sc, w0, e.speed_setpoint, load0)[1] if engine_model and w0 > 0 else 0.0
+        _hill_hold(b, sc, signal, sc.i_t(g), torque0, names)
     chain = b.build()
     return Drive(sc, variant, g, chain, schedule if variant != "flexible" else None, names)
