@@ -13,6 +13,7 @@ import pytest
 from dmu_control.cli import main
 from dmu_control.closedloop.control_loop import closed_loop_simulator
 from dmu_control.closedloop.nmpc import (
+    NmpcSettings,
     Sensors,
     launch_cost,
     make_nmpc,
@@ -21,6 +22,7 @@ from dmu_control.closedloop.nmpc import (
 )
 from dmu_control.config.scenario import load, resolve
 from dmu_control.core.units import BAR, RPM
+from dmu_control.model.engine import SPEED_REQUEST
 from dmu_control.studies.robustness import apply_sample
 
 NOMINAL = {"mass_kg": 48000.0, "mu_factor": 1.0, "mu_slope_factor": 1.0, "engine_torque_factor": 1.0,
@@ -34,7 +36,7 @@ def laden():
 
 @pytest.fixture(scope="module")
 def optimum(laden):
-    """The nominal pressure-only optimum (t_max of the scenario) and its replay as the reference."""
+    """The nominal engine-clutch optimum (t_max of the scenario) and its replay as the reference."""
     return nominal_reference(laden)
 
 
@@ -46,9 +48,11 @@ def nominal_run(laden, optimum):
 
 
 def test_the_prediction_model_is_the_plant_on_the_nominal_car(laden, optimum):
-    """Open loop, the reference's own command, no sensor noise: the controller's RK4 model of the chain and the
-    event-exact plant agree on the slip and the speeds while it slides (one definition, two evaluations)."""
+    """Open loop, the reference's own command and engine-speed request, no sensor noise: the controller's RK4
+    model of the chain and the event-exact plant agree on the slip and the speeds while it slides (one
+    definition, two evaluations)."""
     ref, _ = optimum
+    assert ref.request is not None and ref.request.min() < 0.8 * ref.request[0]  # the request is lowered
     ctrl = make_nmpc(laden, reference=ref)
     m = ctrl.estimator.model
     z, d = m.scaled_start(), np.zeros(2)
@@ -65,10 +69,11 @@ def test_the_prediction_model_is_the_plant_on_the_nominal_car(laden, optimum):
         def __call__(self, t, y):
             nonlocal z
             if sent:
-                z = m.step(ts, z, sent[-1], d)[0]
-            log.append((t, y["slip"], m.outputs(z, d)[0][1], y["n1"], m.outputs(z, d)[0][0]))
-            sent.append(float(np.interp(t, ref.t, ref.command)) / BAR)
-            return {"p_cmd": sent[-1] * BAR}
+                z = m.step(ts, z, sent[-1][0], d, sent[-1][1])[0]
+            r = float(ref.request_at(t, m.setpoint))
+            log.append((t, y["slip"], m.outputs(z, d, r)[0][1], y["n1"], m.outputs(z, d, r)[0][0]))
+            sent.append((float(np.interp(t, ref.t, ref.command)) / BAR, r))
+            return {"p_cmd": sent[-1][0] * BAR, SPEED_REQUEST: r}
 
     sim.run(ref.lockup_time - 0.5, controller=Probe())
     L = np.array(log)
@@ -87,6 +92,10 @@ def test_nominal_launch_matches_the_offline_optimum(laden, optimum, nominal_run)
     assert c_mpc == pytest.approx(c_opt, rel=0.05)
     assert run.fallbacks == 0 and len(run.steps) > 100
     assert all(s.iterations == 1 for s in run.steps)  # the real-time iteration
+    # the ECU plays the optimum's engine-speed request too (no stall-guard offset on the nominal car)
+    w = run.result.stats["held_inputs"][SPEED_REQUEST]
+    slip = run.result.t < t_lock - 0.2
+    assert np.max(np.abs(w[slip] - ref.request_at(run.result.t[slip], 0.0))) < 5.0 * RPM
     # the estimator finds nothing to correct on the nominal car
     assert abs(run.estimates["pressure_offset_bar"]) < 0.15 and abs(run.estimates["load_torque_Nm"]) < 150.0
 
@@ -95,7 +104,7 @@ def test_estimator_finds_the_kiss_point_error_and_the_grade(laden, optimum):
     """A car whose kiss point is 0.3 bar higher needs 0.3 bar more command for the same torque: the estimated
     offset is about -0.3 bar.  On a 2 % grade the load on the clutch output shaft is m g grade R / i_t."""
     ref, _ = optimum
-    ctrl = make_nmpc(laden, reference=ref)
+    ctrl = make_nmpc(laden, reference=ref, settings=NmpcSettings(known_load=False))  # the grade is found
     kiss = run_nmpc(apply_sample(laden, {**NOMINAL, "kiss_error_bar": 0.3}), ctrl, ref.lockup_time + 0.5)
     assert kiss.estimates["pressure_offset_bar"] == pytest.approx(-0.3, abs=0.12)
     grade = run_nmpc(apply_sample(laden, {**NOMINAL, "grade": 0.02}), ctrl, ref.lockup_time + 0.5)
@@ -103,6 +112,51 @@ def test_estimator_finds_the_kiss_point_error_and_the_grade(laden, optimum):
     expected = v.mass * 9.81 * 0.02 * v.wheel_radius / laden.i_t()
     assert grade.estimates["load_torque_Nm"] == pytest.approx(expected, rel=0.25)
     assert abs(grade.estimates["pressure_offset_bar"]) < 0.15
+
+
+def test_pressure_only_nmpc_keeps_the_request(laden):
+    """Without engine coordination the reference is the pressure-only optimum and the request stays at the
+    set-point; its slip energy is higher than the coordinated launch's (the lever the request has)."""
+    st = NmpcSettings(coordinate_engine=False)
+    ref, _ = nominal_reference(laden, coordinate_engine=False)
+    assert ref.request is None
+    ctrl = make_nmpc(laden, settings=st, reference=ref)
+    run = run_nmpc(laden, ctrl, ref.lockup_time + 0.5)
+    assert not ctrl.nmpc.coordinated and run.result.lockup_time() is not None
+    w = run.result.stats["held_inputs"][SPEED_REQUEST]
+    assert np.all(w == laden.engine.speed_setpoint)
+    coordinated = nominal_reference(laden)[1].result.energy["D:clutch"][-1]
+    assert run.result.energy["D:clutch"][-1] > 1.3 * coordinated
+
+
+def test_a_weak_engine_on_a_grade_gets_a_higher_request(laden, optimum):
+    """A heavy car with a 10 % weaker engine on 36 per mille: the engine sinks towards its stall margin at the
+    reference's low request, and the NMPC raises the request above the reference's (its stall guard)."""
+    ref, _ = optimum
+    ctrl = make_nmpc(laden, reference=ref)
+    car = apply_sample(laden, {**NOMINAL, "mass_kg": 50200.0, "grade": 0.0365, "engine_torque_factor": 0.9})
+    run = run_nmpc(car, ctrl, ref.lockup_time + 0.5)
+    res = run.result
+    w = res.stats["held_inputs"][SPEED_REQUEST]
+    raised = w - ref.request_at(res.t, 0.0)
+    assert raised.max() > 20.0 * RPM
+    assert res.y["n1"].min() > laden.engine.stall_speed
+
+
+def test_the_known_mass_and_grade_start_the_load_term(laden, optimum):
+    """Told the car's mass and the grade, the estimator starts from the load they imply beyond the nominal
+    car's (grade force and rolling resistance on the clutch output shaft); told nothing, from zero."""
+    ref, _ = optimum
+    ctrl = make_nmpc(laden, reference=ref)
+    v = laden.vehicle
+    ctrl.know_load(52000.0, 0.03)
+    ctrl.reset()
+    expected = (52000.0 * 9.80665 * np.sin(np.arctan(0.03)) + v.davis_a * (52000.0 / v.mass - 1.0)) \
+        * v.wheel_radius / laden.i_t()
+    assert ctrl.estimates["load_torque_Nm"] == pytest.approx(expected, rel=1e-9)
+    ctrl.know_load(None)
+    ctrl.reset()
+    assert ctrl.estimates["load_torque_Nm"] == 0.0
 
 
 def test_a_failed_qp_keeps_the_shifted_plan_and_the_launch_goes_on(laden, optimum, monkeypatch):

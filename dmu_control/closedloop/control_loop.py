@@ -347,14 +347,17 @@ def make_controller(sc: Scenario, schedule: PressureSchedule | None = None,
 
 def closed_loop_simulator(sc: Scenario, *, rtol: float | None = None, sample_time: float = SAMPLE_TIME,
                           output_step: float | None = None) -> Simulator:
-    """A simulator of the lamellar drive whose command ``p_cmd`` is held (set by an ECU).
+    """A simulator of the lamellar drive whose command ``p_cmd`` (and engine-speed request) is held (set by
+    an ECU).
 
     The integrator chunk is one sample long: with a controller each
     integrator call ends at the next sample anyway.  ``output_step`` must
     divide ``sample_time``.
     """
-    return Simulator(build_drive(sc, "lamellar"), held_inputs=("p_cmd",), rtol=rtol, chunk=sample_time,
-                     adaptive=False, output_step=output_step)
+    drive = build_drive(sc, "lamellar")
+    request = drive.names.get("speed_request")  # held too: an ECU may set it (the NMPC does)
+    return Simulator(drive, held_inputs=("p_cmd", request) if request else ("p_cmd",), rtol=rtol,
+                     chunk=sample_time, adaptive=False, output_step=output_step)
 
 
 @dataclass

@@ -22,10 +22,15 @@ after the hydraulics' dead time.  Per sample:
    least-squares tracking of the offline optimum (its slip and passenger
    acceleration, each relative to a scale, and its command), plus the command's
    rate; the command's range and rate limit are bounds, the engine's stall
-   margin a row with a penalised slack (soft: a heavy car may need it).  The
-   linearisation is condensed in NumPy (the horizon's sensitivities) into a
-   dense QP of 2 x intervals variables solved by qpOASES (measured faster than
-   OSQP, DAQP and qrqp on it, ``benchmarks/mpc_speed.py``).  One QP per sample
+   guard (``guard_margin`` above the design's stall margin) a row with a
+   penalised slack (soft: a heavy car may need it).  With engine coordination
+   the ECU also plays the optimum's engine-speed request, and one more
+   decision, an offset of the whole request over the horizon (idle..rated,
+   rate-limited, costing its size), lets the stall row raise it where a heavy
+   car on a grade would lug the engine.  The linearisation is condensed in
+   NumPy (the horizon's sensitivities) into a dense QP of 2 x intervals + 1
+   variables solved by qpOASES (measured faster than OSQP, DAQP and qrqp on
+   it, ``benchmarks/mpc_speed.py``).  One QP per sample
    (``iterations = 1``) is the real-time iteration; more are SQP iterations.  A
    failed QP keeps the previous plan, shifted, and is counted.
 4. **Lock-up**: once the measured slip stays within ``lock_slip`` for
@@ -33,8 +38,12 @@ after the hydraulics' dead time.  Per sample:
    unlocked), the command ramps at the valve's rate limit to ``p_max`` for the
    static torque margin, as the slip controller does.
 
-The reference is the replay of the nominal car's pressure-only optimum
-(:func:`nominal_reference`): the controller knows only the nominal car.
+The reference is the replay of the nominal car's optimum
+(:func:`nominal_reference`; engine-clutch coordinated unless
+``coordinate_engine`` is off): the controller's model is the nominal car's.
+Of the car itself it knows only what a control unit is told before it moves
+(``known_load``): its mass (the suspension's load weighing) and the grade
+(route data), which start the estimator's load term.
 """
 
 from __future__ import annotations
@@ -45,7 +54,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -53,26 +62,19 @@ import casadi as ca
 import numpy as np
 
 from dmu_control.closedloop.control_loop import SAMPLE_TIME
+from dmu_control.closedloop.estimation import LOAD_SCALE, Estimator, PredictionModel, Sensors
 from dmu_control.config.scenario import Scenario
-from dmu_control.core.compiled import compile_functions
 from dmu_control.core.errors import ModelError
 from dmu_control.core.units import BAR, RPM
-from dmu_control.design.limits import EngagementLimits, engagement_limits
-from dmu_control.design.problem import ROW, Coordinates, phase_model, pressure_command
-from dmu_control.model.powertrain import Drive, build_drive
+from dmu_control.design.limits import engagement_limits
+from dmu_control.model.engine import SPEED_REQUEST
+from dmu_control.model.powertrain import build_drive
+from dmu_control.model.resistance import G
 from dmu_control.sim.simulate import SimulationResult
 
 __all__ = ["EngagementReference", "Estimator", "MpcRun", "MpcStep", "Nmpc", "NmpcController", "NmpcSettings",
            "PredictionModel", "Sensors", "launch_cost", "make_nmpc", "nominal_reference", "reference_t_max",
            "run_nmpc"]
-
-#: The chain input the estimator's load term drives (N m on the clutch output shaft).
-LOAD_INPUT = "Mr"
-#: Largest RK4 step, s: the engine-drum mode (about 50 Hz, damping ratio 0.3 on railcar_laden) needs
-#: |lambda h| within RK4's stability region.
-MAX_RK4_STEP = 0.005
-#: Scale of the load term in the estimator, N m.
-LOAD_SCALE = 1e3
 
 
 @contextlib.contextmanager
@@ -123,7 +125,8 @@ class NmpcSettings:
         command: on the nominal railcar_laden the launch cost was 26 % above the offline optimum's at 0.3,
         4 % at 5, 0.2 % without sensor noise).
     slack_weight : float
-        Weight of the stall-margin slack (per 10 rad/s below the margin).
+        Weight of the stall-guard slack (per 10 rad/s below the guard; measured over the 48 hardest of
+        200 sampled railcar_laden cars: 30 of them succeed at 1000, 28 at 3000, 27 at 300).
     lock_slip : float
         |measured slip| at or below which the clutch counts as locked, rad/s.
     lock_samples : int
@@ -136,6 +139,23 @@ class NmpcSettings:
         The reference is the nominal optimum for this share of ``optimization.t_max``: the rest is margin
         for cars that need longer (measured over 40 sampled railcar_laden cars: success 60 % at 1, 72 % at
         5/6, 42 % at 2/3, where the faster reference's jerk fails).
+    coordinate_engine : bool
+        The ECU also sets the engine-speed request, following the nominal engine-clutch optimum's
+        (``False``: the request stays at the set-point and the reference is the pressure-only optimum).
+    request_scale : float
+        Offset of the engine-speed request from the reference's that costs one unit, rad/s.  The NMPC
+        raises the request where the engine would otherwise fall below its stall margin (a heavy car, a
+        steep grade), held over the horizon and rate-limited like the request itself.
+    guard_margin : float
+        How far the stall row lets the engine fall below the reference's engine speed, rad/s (never below
+        the offline design's stall margin, ``engine.stall_speed + optimization.stall_margin``; 0: the
+        stall margin alone).  A heavy car on a grade pulls the engine down from where the nominal launch
+        runs it; the row raises the request before the engine lugs.  On a known extra load
+        (:meth:`NmpcController.know_load`) the guard is lifted by the governor's droop on it, up to the
+        idle speed.
+    known_load : bool
+        The control unit knows the car's mass (load weighing) and the grade (route data) before it moves
+        (:meth:`NmpcController.know_load`); ``False``: it assumes the nominal car on level track.
     """
 
     sample_time: float = SAMPLE_TIME
@@ -147,65 +167,21 @@ class NmpcSettings:
     accel_scale: float = 0.05
     pressure_scale: float = 2.0 * BAR
     rate_weight: float = 5.0
-    slack_weight: float = 10.0
+    slack_weight: float = 1000.0
     lock_slip: float = 0.3
     lock_samples: int = 3
     t_force: float = 1.0
     s_end: float = -0.3
     reference_time_factor: float = 5.0 / 6.0
+    coordinate_engine: bool = True
+    request_scale: float = 100.0 * RPM
+    guard_margin: float = 30.0 * RPM
+    known_load: bool = True
 
     @property
     def interval(self) -> float:
         """Length of one horizon interval, s."""
         return self.horizon / self.intervals
-
-
-@dataclass(frozen=True)
-class Sensors:
-    """The ECU's sensors: Gaussian noise and quantisation on the speeds (and the pressure, when fitted).
-
-    Attributes
-    ----------
-    speed_noise : float
-        Standard deviation of the engine-speed and slip measurements, rad/s.
-    speed_resolution : float
-        Quantisation step of those speeds, rad/s (0: none).
-    vehicle_speed_noise : float
-        Standard deviation of the vehicle speed, m/s.
-    pressure_sensor : bool
-        Whether the clutch chamber pressure is measured.
-    pressure_noise : float
-        Its standard deviation, Pa.
-    seed : int
-        Seed of the noise (the same seed gives the same launch).
-    """
-
-    speed_noise: float = 1.0 * RPM
-    speed_resolution: float = 0.5 * RPM
-    vehicle_speed_noise: float = 0.005
-    pressure_sensor: bool = False
-    pressure_noise: float = 0.02 * BAR
-    seed: int = 0
-
-    def sigma(self) -> np.ndarray:
-        """Standard deviations of the measurement vector (engine speed, slip, vehicle speed[, pressure])
-        in the estimator's units (rad/s, rad/s, m/s[, bar]); quantisation adds its uniform variance."""
-        q = self.speed_resolution / math.sqrt(12.0)
-        s = [math.hypot(self.speed_noise, q), math.hypot(self.speed_noise, q), self.vehicle_speed_noise]
-        if self.pressure_sensor:
-            s.append(self.pressure_noise / BAR)
-        return np.maximum(np.array(s), 1e-6)
-
-    def measure(self, rng: np.random.Generator, y: dict[str, float]) -> np.ndarray:
-        """The measurement vector of the plant's outputs ``y`` (engine speed ``n1``, ``slip``, ``v``, ``p``)."""
-        m = np.array([y["n1"], y["slip"], y["v"]] + ([y["p"] / BAR] if self.pressure_sensor else []))
-        noise = [self.speed_noise, self.speed_noise, self.vehicle_speed_noise]
-        if self.pressure_sensor:
-            noise.append(self.pressure_noise / BAR)
-        m = m + rng.normal(0.0, 1.0, m.size) * np.array(noise)
-        if self.speed_resolution > 0:
-            m[:2] = np.round(m[:2] / self.speed_resolution) * self.speed_resolution
-        return m
 
 
 @dataclass(frozen=True)
@@ -224,6 +200,10 @@ class EngagementReference:
         Commanded pressure at the valve, Pa.
     lockup_time : float
         The reference's lock-up, s.
+    request : ndarray or None
+        The engine-speed request, rad/s (``None``: the set-point throughout).
+    engine_speed : ndarray or None
+        The engine speed, rad/s (what the stall guard keeps the engine near).
     """
 
     t: np.ndarray
@@ -231,16 +211,34 @@ class EngagementReference:
     accel: np.ndarray
     command: np.ndarray
     lockup_time: float
+    request: np.ndarray | None = None
+    engine_speed: np.ndarray | None = None
 
     @classmethod
     def from_result(cls, res: SimulationResult, s_end: float = -0.3) -> EngagementReference:
-        """The reference of a simulated launch (its slip set to ``s_end`` from its lock-up on)."""
+        """The reference of a simulated launch (its slip set to ``s_end`` from its lock-up on; the request
+        that of its schedule, when the schedule carries one)."""
         t_lock = res.lockup_time()
         if t_lock is None:
             raise ModelError("the reference launch never locks up")
         slip = np.where(res.t >= t_lock, s_end, res.y["slip"])
-        return cls(np.asarray(res.t, float), slip, np.asarray(res.y["a_passenger"], float),
-                   np.asarray(res.y["p_cmd"], float), float(t_lock))
+        t = np.asarray(res.t, float)
+        sched = getattr(res.drive, "schedule", None)
+        request = (np.interp(t, sched.t_s, sched.w_set) if sched is not None and sched.w_set is not None
+                   else None)
+        return cls(t, slip, np.asarray(res.y["a_passenger"], float), np.asarray(res.y["p_cmd"], float),
+                   float(t_lock), request, np.asarray(res.y["n1"], float))
+
+    def engine_speed_at(self, t: np.ndarray) -> np.ndarray:
+        """The reference's engine speed at times ``t``, rad/s (held after the end)."""
+        assert self.engine_speed is not None
+        return np.interp(t, self.t, self.engine_speed)
+
+    def request_at(self, t: np.ndarray | float, default: float) -> np.ndarray:
+        """The engine-speed request at times ``t`` (``default`` without one), rad/s."""
+        if self.request is None:
+            return np.full(np.shape(t), float(default))
+        return np.interp(t, self.t, self.request)
 
     def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(slip, accel, command)`` at times ``t`` (held after the end)."""
@@ -248,196 +246,21 @@ class EngagementReference:
                 np.interp(t, self.t, self.command))
 
 
-def nominal_reference(sc: Scenario, s_end: float = -0.3, t_max: float | None = None
-                      ) -> tuple[EngagementReference, Any]:
-    """The replay of the nominal car's pressure-only optimum (within ``t_max``, default the scenario's) as a
-    reference, and the optimum itself.
+def nominal_reference(sc: Scenario, s_end: float = -0.3, t_max: float | None = None,
+                      coordinate_engine: bool = True) -> tuple[EngagementReference, Any]:
+    """The replay of the nominal car's optimum (within ``t_max``, default the scenario's) as a reference,
+    and the optimum itself.
 
-    The engine-speed request is not an input of the closed loop (the ECU sets the pressure only), so the
-    reference is the optimum without engine coordination."""
+    With ``coordinate_engine`` the optimum is the engine-clutch one when the scenario optimises the
+    engine-speed request (``optimization.coordinate_engine``), and the reference carries that request;
+    without, it is the pressure-only optimum."""
     from dmu_control.design.ocp import optimize_schedule
 
     o = sc.optimization
-    sc_p = dc.replace(sc, optimization=dc.replace(o, coordinate_engine=False)) if o is not None else sc
-    opt = optimize_schedule(sc_p, t_max=t_max)
+    if o is not None and not coordinate_engine:
+        sc = dc.replace(sc, optimization=dc.replace(o, coordinate_engine=False))
+    opt = optimize_schedule(sc, t_max=t_max)
     return EngagementReference.from_result(opt.result, s_end), opt
-
-
-class PredictionModel:
-    """The slip phase's model as the controller uses it, in scaled coordinates.
-
-    ``z`` is :class:`~dmu_control.design.problem.Coordinates`' state divided by
-    its scale, the command in bar, and ``d = (pressure offset in bar, load
-    torque in kN m)``.  :meth:`step` is one RK4 step over ``h`` (sub-stepped to
-    at most :data:`MAX_RK4_STEP`) with its sensitivities, :meth:`outputs` the
-    measured and tracked outputs with theirs; both are compiled where a C
-    compiler is available.
-    """
-
-    #: Rows of :meth:`outputs`: engine speed (rad/s), slip (rad/s), vehicle speed (m/s), chamber pressure
-    #: (bar), passenger acceleration (m/s^2).
-    OUTPUTS: tuple[str, ...] = ("w_engine", "slip", "v", "p", "a")
-
-    def __init__(self, drive: Drive, limits: EngagementLimits, steps: Sequence[float]) -> None:
-        self.drive, self.limits = drive, limits
-        self.command = pressure_command(drive, limits)
-        self.coords = Coordinates(drive, [self.command])
-        f, out = phase_model(drive, self.coords, False, extra=(LOAD_INPUT,))
-        c = self.coords
-        self.nz, self.ic = c.nz, c.i_cmd
-        self.scale = np.array(c.scale, float)
-        sc_dm = ca.DM(self.scale)
-        z, p, d = ca.SX.sym("z", c.nz), ca.SX.sym("p"), ca.SX.sym("d", 2)
-
-        def rhs(zz: Any) -> Any:  # the command held, plus the offset; scaled
-            zi = ca.vertcat(zz[: self.ic], p + d[0]) * sc_dm
-            return f(zi, 0.0, d[1] * LOAD_SCALE)[0] / sc_dm
-
-        # one RK4 substep per distinct length, compiled (small: a few seconds), composed into the steps
-        subs = {h: (max(1, math.ceil(h / MAX_RK4_STEP - 1e-9))) for h in steps}
-        lengths = sorted({round(h / n, 12) for h, n in subs.items()})
-        funcs = []
-        for k, dt in enumerate(lengths):
-            k1 = rhs(z)
-            k2 = rhs(z + dt / 2 * k1)
-            k3 = rhs(z + dt / 2 * k2)
-            k4 = rhs(z + dt * k3)
-            x = ca.vertcat((z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4))[: self.ic], p)
-            funcs.append(ca.Function(f"nmpc_substep{k}", [z, p, d],
-                                     [x, ca.jacobian(x, z), ca.jacobian(x, p), ca.jacobian(x, d)]))
-        yo = out(z * sc_dm, 0.0, d[1] * LOAD_SCALE)
-        y = ca.vertcat(yo[ROW["w_engine"]], yo[ROW["slip"]], yo[ROW["v"]], yo[ROW["p"]] / BAR, yo[ROW["a"]])
-        funcs.append(ca.Function("nmpc_outputs", [z, d], [y, ca.jacobian(y, z), ca.jacobian(y, d)]))
-        built = compile_functions(funcs, "nmpc_" + drive.scenario.name)
-        funcs = built or funcs
-        sub = dict(zip(lengths, funcs[:-1], strict=True))
-        self._out = funcs[-1]
-        self._steps = {h: self._composed(sub[round(h / n, 12)], n, h) for h, n in subs.items()}
-        self._rollouts: dict[tuple[float, int], ca.Function] = {}
-
-    def _composed(self, sub: ca.Function, n: int, h: float) -> ca.Function:
-        """``n`` calls of the substep ``sub`` and the chain rule of their sensitivities, as one function."""
-        z, p, d = ca.MX.sym("z", self.nz), ca.MX.sym("p"), ca.MX.sym("d", 2)
-        x, A, B, E = z, ca.MX.eye(self.nz), ca.MX.zeros(self.nz, 1), ca.MX.zeros(self.nz, 2)
-        for _ in range(n):
-            x, Ai, Bi, Ei = sub(x, p, d)
-            A, B, E = ca.mtimes(Ai, A), ca.mtimes(Ai, B) + Bi, ca.mtimes(Ai, E) + Ei
-        return ca.Function(f"nmpc_step_{round(1e3 * h)}ms", [z, p, d], [x, A, B, E])
-
-    def step(self, h: float, z: np.ndarray, p: float, d: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(z_next, dz/dz, dz/dp, dz/dd)`` over ``h`` (one of the steps the model was built for)."""
-        r = self._steps[h](z, p, d)
-        return (np.asarray(r[0]).ravel(), np.asarray(r[1]), np.asarray(r[2]).ravel(), np.asarray(r[3]))
-
-    def rollout(self, h: float, z0: np.ndarray, plan: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Outputs ``Y`` (M x 5) after each of the ``M = len(plan)`` steps of ``h`` and their sensitivities
-        to the plan ``dY/dplan`` (M x 5 x M): one call of a ``mapaccum`` over the step (the forward
-        sensitivities ``G_k = A_k G_(k-1) + B_k e_k^T`` carried along), not M calls from Python."""
-        M = len(plan)
-        F = self._rollouts.get((h, M))
-        if F is None:
-            F = self._rollouts[(h, M)] = self._rollout_function(h, M)
-        Y, dY = F(z0, np.zeros((self.nz, M)), np.asarray(plan, float)[None, :], np.eye(M), np.tile(d[:, None], M))
-        Y, dY = np.asarray(Y), np.asarray(dY)
-        return Y.T, dY.reshape(5, M, M, order="F").transpose(2, 0, 1)
-
-    def _rollout_function(self, h: float, M: int) -> ca.Function:
-        z, G = ca.MX.sym("z", self.nz), ca.MX.sym("G", self.nz, M)
-        p, e, d = ca.MX.sym("p"), ca.MX.sym("e", M), ca.MX.sym("d", 2)
-        zn, A, B, _ = self._steps[h](z, p, d)
-        Gn = ca.mtimes(A, G) + ca.mtimes(B, e.T)
-        y, C, _ = self._out(zn, d)
-        one = ca.Function("nmpc_fold", [z, G, p, e, d], [zn, Gn, y, ca.mtimes(C, Gn)])
-        acc = one.mapaccum("nmpc_rollout", M, 2)
-        z0, G0 = ca.MX.sym("z0", self.nz), ca.MX.sym("G0", self.nz, M)
-        P, E, Dm = ca.MX.sym("P", 1, M), ca.MX.sym("E", M, M), ca.MX.sym("D", 2, M)
-        r = acc(z0, G0, P, E, Dm)
-        return ca.Function("nmpc_horizon", [z0, G0, P, E, Dm], [r[2], r[3]])
-
-    def outputs(self, z: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(y, dy/dz, dy/dd)`` (:data:`OUTPUTS`)."""
-        r = self._out(z, d)
-        return np.asarray(r[0]).ravel(), np.asarray(r[1]), np.asarray(r[2])
-
-    @property
-    def start_command(self) -> float:
-        """The command the plant holds before the first sample, bar (the drive's nominal ``p_cmd``)."""
-        return float(self.drive.chain.inputs[self.command.input]) / BAR
-
-    def scaled_start(self) -> np.ndarray:
-        """The nominal plant's initial state (car at rest, engine in equilibrium), scaled."""
-        c = self.coords
-        x0 = self.drive.chain.x0()[: c.nd]
-        return c.z(x0, [self.start_command * BAR]) / self.scale
-
-
-class Estimator:
-    """Extended Kalman filter of the scaled state and ``d`` (pressure offset, load) from the sensors.
-
-    Process noise: the speeds (model error, ``speed_walk`` rad/s per sample), the parameters (random walks
-    of 0.02 bar and 50 N m per sample); the initial spread ``offset_sigma`` bar and ``load_sigma`` kN m;
-    measurement noise from :meth:`Sensors.sigma`.
-    """
-
-    def __init__(self, model: PredictionModel, sensors: Sensors, sample_time: float,
-                 offset_sigma: float = 0.3, load_sigma: float = 2.0, speed_walk: float = 0.005) -> None:
-        self.model, self.sensors, self.ts = model, sensors, sample_time
-        nz = model.nz
-        self.n = nz + 2
-        q = np.full(self.n, 1e-10)
-        c = model.coords
-        q[c.i_om:c.i_om + c.nc] = (speed_walk / 10.0) ** 2  # cluster speeds, rad/s per sample (scaled by 10)
-        q[nz:] = (0.02, 0.05)  # bar^2/sample, (kN m)^2/sample
-        q[nz:] = q[nz:] ** 2
-        self.Q = np.diag(q)
-        self.R = np.diag(sensors.sigma() ** 2)
-        self.rows = [0, 1, 2] + ([3] if sensors.pressure_sensor else [])
-        self.P0 = np.diag([1e-8] * nz + [offset_sigma**2, (load_sigma) ** 2])
-        #: The pressure offset a launch starts from, bar (learnt from earlier launches: :func:`adapt_launches`).
-        self.prior_offset = 0.0
-        #: Its standard deviation, bar (smaller once learnt).
-        self.prior_sigma = offset_sigma
-        self.reset()
-
-    def forget(self) -> None:
-        """Drop what earlier launches taught (:func:`~dmu_control.studies.adaptation.adapt_launches`): the
-        pressure-offset prior back to 0 with its initial spread."""
-        self.prior_offset, self.prior_sigma = 0.0, float(self.P0[self.model.nz, self.model.nz]) ** 0.5
-
-    def reset(self) -> None:
-        self.x = np.r_[self.model.scaled_start(), self.prior_offset, 0.0]
-        self.P = self.P0.copy()
-        self.P[self.model.nz, self.model.nz] = self.prior_sigma**2
-
-    @property
-    def z(self) -> np.ndarray:
-        return self.x[: self.model.nz]
-
-    @property
-    def d(self) -> np.ndarray:
-        return self.x[self.model.nz:]
-
-    def predict(self, p_valve: float) -> None:
-        """Advance one sample with the valve command ``p_valve`` (bar)."""
-        nz = self.model.nz
-        zn, A, _, E = self.model.step(self.ts, self.z, p_valve, self.d)
-        F = np.eye(self.n)
-        F[:nz, :nz], F[:nz, nz:] = A, E
-        self.x = np.r_[zn, self.d]
-        self.P = F @ self.P @ F.T + self.Q
-
-    def update(self, meas: np.ndarray) -> None:
-        """Correct with a measurement vector (:meth:`Sensors.measure`)."""
-        nz = self.model.nz
-        y, C, D = self.model.outputs(self.z, self.d)
-        H = np.hstack([C, D])[self.rows]
-        S = H @ self.P @ H.T + self.R
-        K = np.linalg.solve(S, H @ self.P).T
-        self.x = self.x + K @ (meas - y[self.rows])
-        I_KH = np.eye(self.n) - K @ H
-        self.P = I_KH @ self.P @ I_KH.T + K @ self.R @ K.T  # Joseph form: stays symmetric positive
-        self.x[nz] = float(np.clip(self.x[nz], -2.0, 2.0))  # bar: a physical range of the offset
 
 
 @dataclass(frozen=True)
@@ -461,7 +284,11 @@ class Nmpc:
         self.p_lo, self.p_hi = lim.kiss_pressure / BAR, lim.max_pressure / BAR
         self.dp_max = model.command.rate * h / BAR
         self.w_min = lim.min_engine_speed
-        n = 2 * M
+        e = model.drive.scenario.engine
+        #: The request's range and its offset's change per sample, rad/s.
+        self.r_lo, self.r_hi = e.idle_speed, e.rated_speed
+        self.dr_max = (lim.speed_request[2] if lim.speed_request else 0.0) * settings.sample_time
+        n, m = 2 * M + 1, 2 * M
         opts: dict[str, Any] = {"error_on_fail": False}
         if settings.qp_solver == "qpoases":
             opts.update(printLevel="none")
@@ -471,53 +298,100 @@ class Nmpc:
             opts.update(print_iter=False, print_header=False, print_info=False)
         with _c_stdout_silenced():  # qpOASES prints its licence banner on the C stdout when it is created
             self.qp = ca.conic("nmpc_qp", settings.qp_solver, {"h": ca.Sparsity.dense(n, n),
-                                                               "a": ca.Sparsity.dense(2 * M, n)}, opts)
-            self.qp(h=np.eye(n), g=np.zeros(n), a=np.zeros((2 * M, n)), lba=-np.ones(2 * M), uba=np.ones(2 * M),
-                    lbx=-np.ones(n), ubx=np.ones(n))
+                                                               "a": ca.Sparsity.dense(m, n)}, opts)
+            self._prime()
         D = np.eye(M) - np.eye(M, k=-1)  # command differences (the first against the previous command)
         self.D = D
         self.plan: np.ndarray | None = None
         self.solved = np.zeros(M)
+        #: The offset the NMPC adds to the reference's engine-speed request, rad/s.
+        self.offset = 0.0
+        #: The governor's expected extra droop on this car's known load, rad/s (raises the stall guard).
+        self.droop = 0.0
 
     def reset(self) -> None:
         self.plan = None
+        self.offset = 0.0
+        self._prime()
 
-    def _rollout(self, z0: np.ndarray, plan: np.ndarray, d: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray]:
-        """Outputs ``Y`` (M x 5) along the plan and their sensitivities ``dY/dp`` (M x 5 x M)."""
-        return self.model.rollout(self.h, z0, plan, d)
+    def _prime(self) -> None:
+        """Solve one fixed QP: the solver may start from its last solution (qpOASES's hot start), so every
+        launch starts it from the same one, whatever launch ran before (the same seed, the same study on
+        any number of workers)."""
+        n, m = self.qp.size1_in(0), self.qp.size1_in(3)
+        self.qp(h=np.eye(n), g=np.zeros(n), a=np.zeros((m, n)), lba=-np.ones(m), uba=np.ones(m),
+                lbx=-np.ones(n), ubx=np.ones(n))
+
+    def _rollout(self, z0: np.ndarray, plan: np.ndarray, d: np.ndarray, request: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Outputs ``Y`` (M x outputs) along the plan and their sensitivities ``dY/dp`` (M x outputs x M) and ``dY/dr``
+        (M x outputs)."""
+        return self.model.rollout(self.h, z0, plan, d, request)
+
+    @property
+    def coordinated(self) -> bool:
+        """Whether the ECU sets the engine-speed request (the reference carries one)."""
+        return self.s.coordinate_engine and self.ref.request is not None
+
+    def request(self, t: np.ndarray | float) -> np.ndarray:
+        """The engine-speed request of the slip phase at (plant) times ``t``, rad/s: the reference's, held
+        at its value at the reference's lock-up for a car that needs longer, plus the NMPC's
+        :attr:`offset` (the set-point when not coordinated)."""
+        if not self.coordinated:
+            return np.full(np.shape(t), self.model.setpoint)
+        return self.ref.request_at(np.minimum(t, self.ref.lockup_time), self.model.setpoint) + self.offset
 
     def solve(self, t0: float, z0: np.ndarray, p_prev: float, d: np.ndarray) -> tuple[float, int, str]:
         """The command (bar) for the interval from ``t0`` (valve time), the iterations and the status."""
         s, M, h = self.s, self.M, self.h
         tt = t0 + h * np.arange(1, M + 1)
         s_ref, a_ref, p_ref = self.ref.at(tt)
+        # the stall guard: the engine no further than guard_margin below the reference's engine speed, and
+        # never below the design's stall margin;
+        if self.ref.engine_speed is not None and s.guard_margin > 0:
+            # a known extra load lifts it by the governor's droop on that load, up to the idle speed
+            w_ref = self.ref.engine_speed_at(tt) - s.guard_margin
+            w_guard = np.maximum(self.w_min, w_ref + np.minimum(self.droop, np.maximum(self.r_lo - w_ref, 0.0)))
+        else:
+            w_guard = np.full(M, self.w_min)
         p_ref = p_ref / BAR
         if self.plan is None:
             self.plan = np.full(M, p_prev)
         plan, status, it = self.plan.copy(), "success", 0
         ps = s.pressure_scale / BAR
+        # the request offset (coordinated): tracked to 0, within the request's range and its rate limit
+        off0 = self.offset
+        base = self.request(t0 + h * np.arange(M)) - off0 if self.coordinated else None
+        if base is not None:
+            o_lo = max(self.r_lo - float(base.min()), off0 - self.dr_max)
+            o_hi = min(self.r_hi - float(base.max()), off0 + self.dr_max)
+        else:
+            o_lo = o_hi = 0.0
+        off = float(np.clip(off0, o_lo, o_hi))
+        rs = s.request_scale
         for it in range(1, s.iterations + 1):  # noqa: B007 - the count is reported
-            Y, dY = self._rollout(z0, plan, d)
-            if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(dY))):
+            Y, dY, dR = self._rollout(z0, plan, d, None if base is None else base + off)
+            if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(dY)) and np.all(np.isfinite(dR))):
                 status = "model not finite"
                 break
-            # residuals r + J dp, J over (dp, slack)
+            # residuals r + J dx, x = (dp, d_offset, slack)
             diff = self.D @ plan - np.r_[p_prev, np.zeros(M - 1)]
             wr = s.rate_weight / self.dp_max
             r = np.r_[(Y[:, 1] - s_ref) / s.slip_scale, (Y[:, 4] - a_ref) / s.accel_scale,
-                      (plan - p_ref) / ps, wr * diff, np.zeros(M)]
-            Z = np.zeros((M, M))
-            J = np.block([[dY[:, 1, :] / s.slip_scale, Z], [dY[:, 4, :] / s.accel_scale, Z],
-                          [np.eye(M) / ps, Z], [wr * self.D, Z], [Z, s.slack_weight * np.eye(M)]])
-            H = J.T @ J + 1e-8 * np.eye(2 * M)
+                      (plan - p_ref) / ps, wr * diff, off / rs, np.zeros(M)]
+            Z, z1, o1 = np.zeros((M, M)), np.zeros((M, 1)), np.zeros((1, M))
+            # the offset guards the stall margin only: it does not chase the tracked slip and acceleration
+            J = np.block([[dY[:, 1, :] / s.slip_scale, z1, Z], [dY[:, 4, :] / s.accel_scale, z1, Z],
+                          [np.eye(M) / ps, z1, Z], [wr * self.D, z1, Z], [o1, np.ones((1, 1)) / rs, o1],
+                          [Z, z1, s.slack_weight * np.eye(M)]])
+            H = J.T @ J + 1e-8 * np.eye(J.shape[1])
             g = J.T @ r
             # rows: stall margin (w + dw - w_min) / 10 + slack >= 0; command rate
-            A = np.block([[dY[:, 0, :] / 10.0, np.eye(M)], [self.D, Z]])
-            lba = np.r_[-(Y[:, 0] - self.w_min) / 10.0, -self.dp_max - diff]
+            A = np.block([[dY[:, 0, :] / 10.0, dR[:, 0:1] / 10.0, np.eye(M)], [self.D, z1, Z]])
+            lba = np.r_[-(Y[:, 0] - w_guard) / 10.0, -self.dp_max - diff]
             uba = np.r_[np.full(M, np.inf), self.dp_max - diff]
-            lbx = np.r_[self.p_lo - plan, np.zeros(M)]
-            ubx = np.r_[self.p_hi - plan, np.full(M, np.inf)]
+            lbx = np.r_[self.p_lo - plan, o_lo - off, np.zeros(M)]
+            ubx = np.r_[self.p_hi - plan, o_hi - off, np.full(M, np.inf)]
             try:
                 sol = self.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
                 ok = bool(self.qp.stats().get("success", False))
@@ -526,12 +400,14 @@ class Nmpc:
             if not ok:
                 status = f"qp failed: {self.qp.stats().get('return_status', 'error')}"
                 break
-            step = np.asarray(sol["x"]).ravel()[:M]
+            x = np.asarray(sol["x"]).ravel()
+            step = x[:M]
             plan = np.clip(plan + step, self.p_lo, self.p_hi)
-            if np.max(np.abs(step)) < 1e-4:
+            off = float(np.clip(off + x[M], o_lo, o_hi))
+            if np.max(np.abs(step)) < 1e-4 and abs(x[M]) < 1e-3:
                 break
         if status == "success":
-            self.plan = plan
+            self.plan, self.offset = plan, off
         self.solved = self.plan.copy()  # the plan applied from t0 (a failed QP: the previous one, shifted)
         # shift by one sample for the next call (piecewise constant plan on intervals of h)
         idx = np.minimum(((np.arange(M) * h + s.sample_time) / h + 1e-9).astype(int), M - 1)
@@ -566,9 +442,44 @@ class NmpcController:
     steps: list[MpcStep] = field(default_factory=list)
     predictions: list[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=list)
     _sent: list[float] = field(default_factory=list, repr=False)
+    _sent_request: list[float] = field(default_factory=list, repr=False)
     _locked: int = field(default=0, repr=False)
     _ramping: bool = field(default=False, repr=False)
+    _t_ramp: float = field(default=0.0, repr=False)
+    _load_prior: float = field(default=0.0, repr=False)
     _rng: np.random.Generator = field(default_factory=np.random.default_rng, repr=False)
+
+    def know_car(self, car: Scenario) -> None:
+        """:meth:`know_load` of a car's scenario (its mass and grade) when ``settings.known_load``, else
+        nothing known."""
+        if self.nmpc.s.known_load:
+            self.know_load(car.vehicle.mass, car.vehicle.grade)
+        else:
+            self.know_load(None)
+
+    def know_load(self, mass: float | None, grade: float = 0.0) -> None:
+        """What the control unit knows of the next car before it moves: its mass (the suspension's load
+        weighing) and the grade (route data), or ``None`` (nothing: the nominal car on level track).
+
+        The estimator's load term starts at the load it implies (the grade force and the rolling
+        resistance beyond the nominal car's, on the clutch output shaft) instead of zero, and the stall
+        guard is lifted by the governor's droop on that extra load (load / proportional gain), up to the
+        idle speed: the engine is kept from sagging where the nominal launch lets it.
+        """
+        m = self.nmpc
+        if mass is None:
+            self._load_prior = m.droop = 0.0
+            return
+        drive = m.model.drive
+        v = drive.scenario.vehicle
+        R, i_t = v.wheel_radius, drive.i_t
+        # beyond what the model already has: the nominal car's grade force and rolling resistance
+        extra = (mass * math.sin(math.atan(grade)) - v.mass * math.sin(math.atan(v.grade))) * G \
+            + v.davis_a * (mass / v.mass - 1.0)
+        self._load_prior = extra * R / i_t / LOAD_SCALE
+        # a governed engine droops by load / Kp before its integrator catches up: the stall guard expects it
+        kp = drive.scenario.engine.governor_gain if drive.scenario.engine.governor != "none" else 0.0
+        m.droop = max(extra * R / i_t, 0.0) / kp if kp > 0 else 0.0
 
     @property
     def sample_time(self) -> float:
@@ -576,11 +487,13 @@ class NmpcController:
 
     def reset(self) -> None:
         self.nmpc.reset()
+        self.estimator.load_prior = self._load_prior
         self.estimator.reset()
         self.steps.clear()
         self.predictions.clear()
         self._sent.clear()
-        self._locked, self._ramping = 0, False
+        self._sent_request.clear()
+        self._locked, self._ramping, self._t_ramp = 0, False, 0.0
         self._rng = np.random.default_rng(self.estimator.sensors.seed)
 
     def _valve(self, j: int) -> float:
@@ -590,40 +503,57 @@ class NmpcController:
             return self._sent[i]
         return self._sent[-1] if self._sent else self.nmpc.model.start_command
 
+    def _engine_request(self, j: int) -> float | None:
+        """The engine-speed request (rad/s) at the engine during sample ``j`` (``None``: the set-point)."""
+        if not self._sent_request:
+            return None
+        return self._sent_request[min(max(j - self.dead_samples, 0), len(self._sent_request) - 1)]
+
     def __call__(self, t: float, y: dict[str, float]) -> dict[str, float]:
         est, s = self.estimator, self.nmpc.s
         j = len(self._sent)
         meas = est.sensors.measure(self._rng, y)
         if not self._ramping:  # the slip phase's model: after lock-up the estimate is frozen
             if j > 0:
-                est.predict(self._valve(j - 1))
-            est.update(meas)
+                est.predict(self._valve(j - 1), self._engine_request(j - 1))
+            est.update(meas, self._engine_request(j))
         p_last = self._sent[-1] if self._sent else self.nmpc.model.start_command
         ok = abs(meas[1]) <= s.lock_slip and meas[0] >= self.stall_speed
         self._locked = self._locked + 1 if ok else 0
         overdue = t >= self.nmpc.ref.lockup_time + s.t_force
+        t_arrive = t + self.dead_samples * s.sample_time  # when what is sent now reaches the valve and engine
         if self._ramping or self._locked >= s.lock_samples or overdue:
-            self._ramping = True
+            if not self._ramping:
+                self._ramping, self._t_ramp = True, t
             p = min(self.nmpc.p_hi, p_last + self.nmpc.model.command.rate / BAR * s.sample_time)
+            # the reference's request after its lock-up, from this car's lock-up on
+            m = self.nmpc
+            request = float(np.clip(m.ref.request_at(t_arrive - self._t_ramp + m.ref.lockup_time, m.model.setpoint)
+                                    + m.offset, m.r_lo, m.r_hi))
         else:
+            request = float(self.nmpc.request(t_arrive))
             # the state when this command reaches the valve: the queued commands, predicted
             z = est.z.copy()
             for i in range(self.dead_samples):
-                z = self.nmpc.model.step(s.sample_time, z, self._valve(j + i), est.d)[0]
+                z = self.nmpc.model.step(s.sample_time, z, self._valve(j + i), est.d, self._engine_request(j + i))[0]
             tc = time.perf_counter()
             t0 = t + self.dead_samples * s.sample_time
             p, it, status = self.nmpc.solve(t0, z, p_last, est.d)
             self.steps.append(MpcStep(t, time.perf_counter() - tc, it, status))
             if j % self.keep_every == 0:
                 m = self.nmpc
-                self.predictions.append((t0, t0 + m.h * np.arange(m.M + 1), self._predicted_slip(z, est.d)))
+                self.predictions.append((t0, t0 + m.h * np.arange(m.M + 1), self._predicted_slip(z, est.d, t0)))
         self._sent.append(p)
-        return {"p_cmd": p * BAR}
+        if not self.nmpc.coordinated:
+            return {"p_cmd": p * BAR}
+        self._sent_request.append(request)
+        return {"p_cmd": p * BAR, SPEED_REQUEST: request}
 
-    def _predicted_slip(self, z: np.ndarray, d: np.ndarray) -> np.ndarray:
+    def _predicted_slip(self, z: np.ndarray, d: np.ndarray, t0: float) -> np.ndarray:
         """The slip now and along the plan just solved (before its shift), rad/s."""
         m = self.nmpc
-        Y, _ = m.model.rollout(m.h, z, m.solved, d)
+        Y, _, _ = m.model.rollout(m.h, z, m.solved, d,
+                                  m.request(t0 + m.h * np.arange(m.M)) if m.coordinated else None)
         return np.r_[m.model.outputs(z, d)[0][1], Y[:, 1]]
 
     @property
@@ -655,7 +585,7 @@ def make_nmpc(sc: Scenario, *, settings: NmpcSettings | None = None, sensors: Se
     drive = build_drive(sc, "lamellar")
     limits = engagement_limits(drive)
     if reference is None:
-        reference, _ = nominal_reference(sc, settings.s_end, reference_t_max(sc, settings))
+        reference, _ = nominal_reference(sc, settings.s_end, reference_t_max(sc, settings), settings.coordinate_engine)
     model = PredictionModel(drive, limits, sorted({settings.interval, settings.sample_time}))
     est = Estimator(model, sensors, settings.sample_time)
     dead = round(sc.hydraulics.dead_time / settings.sample_time)
@@ -702,6 +632,7 @@ def run_nmpc(plant: Scenario, controller: NmpcController, t_end: float) -> MpcRu
     from dmu_control.closedloop.control_loop import closed_loop_simulator, run_closed_loop
 
     sim = closed_loop_simulator(plant, sample_time=controller.sample_time)
+    controller.know_car(plant)
     res = run_closed_loop(sim, controller, t_end)
     return MpcRun(res, list(controller.steps), list(controller.predictions), controller.nmpc.ref,
                   controller.estimates)

@@ -298,15 +298,18 @@ def setup_study(sc: Scenario, schedule: PressureSchedule, *, design: ControllerD
     criteria = criteria or Criteria()
     ff = (learn_feedforward(sc, schedule, design, rtol=rtol, output_step=output_step)
           if "closed" in loops else schedule)
-    ref = nominal_reference(sc, t_max=reference_t_max(sc, NmpcSettings()))[0] if "nmpc" in loops else None
+    nmpc = NmpcSettings()
+    ref = (nominal_reference(sc, nmpc.s_end, reference_t_max(sc, nmpc), nmpc.coordinate_engine)[0]
+           if "nmpc" in loops else None)
     return StudySetup(sc, schedule, ff, design, criteria, tuple(loops), rtol, output_step, ref)
 
 
 _NMPC: dict[tuple[str, float], NmpcController] = {}
 
 
-def _nmpc_of(setup: StudySetup, sample: int) -> NmpcController:
-    """The study's NMPC (built once per process from the nominal car; its sensor noise seeded by the sample)."""
+def _nmpc_of(setup: StudySetup, sample: int, car: Scenario) -> NmpcController:
+    """The study's NMPC (built once per process from the nominal car; its sensor noise seeded by the sample,
+    the sampled car's mass and grade known to it)."""
     assert setup.nmpc_reference is not None
     key = (setup.scenario.name, setup.nmpc_reference.lockup_time)
     ctrl = _NMPC.get(key)
@@ -315,6 +318,7 @@ def _nmpc_of(setup: StudySetup, sample: int) -> NmpcController:
     est = ctrl.estimator
     est.sensors = dc.replace(est.sensors, seed=sample)
     est.forget()  # every sampled car is a new one
+    ctrl.know_car(car)
     return ctrl
 
 
@@ -351,7 +355,7 @@ def evaluate_sample(setup: StudySetup, sample: dict[str, float], index: int = 0)
         "open": lambda: SchedulePlayer(setup.schedule, setup.design.sample_time, sc.hydraulics.dead_time),
         # the controller knows only the nominal car
         "closed": lambda: make_controller(setup.scenario, setup.schedule, setup.design, setup.feedforward),
-        "nmpc": lambda: _nmpc_of(setup, index),
+        "nmpc": lambda: _nmpc_of(setup, index, sc),
         "oracle": lambda: SchedulePlayer(oracle_schedule(sc), setup.design.sample_time, sc.hydraulics.dead_time),
     }
     for loop in setup.loops:
