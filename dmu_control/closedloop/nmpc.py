@@ -572,7 +572,8 @@ def reference_t_max(sc: Scenario, settings: NmpcSettings) -> float:
 
 def make_nmpc(sc: Scenario, *, settings: NmpcSettings | None = None, sensors: Sensors | None = None,
               reference: EngagementReference | None = None) -> NmpcController:
-    """An NMPC for the nominal scenario ``sc`` (its reference the nominal pressure-only optimum unless given).
+    """An NMPC for the nominal scenario ``sc`` (its reference the nominal optimum, :func:`nominal_reference`,
+    unless given).
 
     Only nominal data of ``sc`` is used: the controller built here is the one run on every sampled car.
     """
