@@ -586,13 +586,15 @@ def test_a_stiff_governor_is_one_line(tmp_path, cmd):
 
 @pytest.mark.parametrize("cmd", [["simulate"], ["simulate", "--clutch", "flexible"]])
 def test_the_steepest_grade_does_not_crash(tmp_path, cmd):
-    """At grade 0.2 the car rolls back (the verdict is the model's); no command may crash on it."""
+    """At grade 0.2 the car cannot start (the verdict is the model's: held by its hill-start brake the clutch
+    never locks up, without the brake it rolls back); no command may crash on it."""
     f = _scenario(tmp_path, "grade = 0.0", "grade = 0.2")
     r = _run(cmd[0], str(f), *cmd[1:], "--t-end", "2", "--out", str(tmp_path / "o"), "--quiet")
     assert r.returncode in (0, 2, 3) and "Traceback" not in r.stderr, r.stderr
-    if r.returncode == 0:  # a normal exit must not be a normal verdict: the car rolls back
+    if r.returncode == 0:  # a normal exit must not be a normal verdict: the car does not start
         v = json.loads((tmp_path / "o" / "metrics.json").read_text())["verdict"]
-        assert not v["feasible"] and any("rolls backwards" in x for x in v["reasons"]), v
+        assert not v["feasible"], v
+        assert any(w in x for x in v["reasons"] for w in ("rolls backwards", "does not lock up", "backwards")), v
 
 
 def test_a_launch_that_never_locks_up_is_not_a_feasible_one(tmp_path):

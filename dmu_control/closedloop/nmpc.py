@@ -289,6 +289,7 @@ class Nmpc:
         self.r_lo, self.r_hi = e.idle_speed, e.rated_speed
         self.dr_max = (lim.speed_request[2] if lim.speed_request else 0.0) * settings.sample_time
         n, m = 2 * M + 1, 2 * M
+        self._qp_size = (n, m)
         opts: dict[str, Any] = {"error_on_fail": False}
         if settings.qp_solver == "qpoases":
             opts.update(printLevel="none")
@@ -318,7 +319,7 @@ class Nmpc:
         """Solve one fixed QP: the solver may start from its last solution (qpOASES's hot start), so every
         launch starts it from the same one, whatever launch ran before (the same seed, the same study on
         any number of workers)."""
-        n, m = self.qp.size1_in(0), self.qp.size1_in(3)
+        n, m = self._qp_size
         self.qp(h=np.eye(n), g=np.zeros(n), a=np.zeros((m, n)), lba=-np.ones(m), uba=np.ones(m),
                 lbx=-np.ones(n), ubx=np.ones(n))
 
