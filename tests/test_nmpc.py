@@ -172,7 +172,7 @@ def test_a_failed_qp_keeps_the_shifted_plan_and_the_launch_goes_on(laden, optimu
         return qp(**kw)
 
     flaky.stats = qp.stats  # type: ignore[attr-defined]
-    monkeypatch.setattr(ctrl.nmpc, "qp", flaky)
+    monkeypatch.setattr(ctrl.nmpc, "_new_qp", lambda: flaky)  # each launch gets its QP from here
     run = run_nmpc(laden, ctrl, ref.lockup_time + 1.0)
     assert run.fallbacks > 10
     assert all(s.status.startswith("qp failed") for s in run.steps if s.status != "success")

@@ -69,7 +69,7 @@ from dmu_control.core.units import BAR, RPM
 from dmu_control.design.limits import engagement_limits
 from dmu_control.model.engine import SPEED_REQUEST
 from dmu_control.model.powertrain import build_drive
-from dmu_control.model.resistance import G
+from dmu_control.model.resistance import grade_force
 from dmu_control.sim.simulate import SimulationResult
 
 __all__ = ["EngagementReference", "Estimator", "MpcRun", "MpcStep", "Nmpc", "NmpcController", "NmpcSettings",
@@ -297,10 +297,8 @@ class Nmpc:
             opts.update(osqp={"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7})
         elif settings.qp_solver == "qrqp":
             opts.update(print_iter=False, print_header=False, print_info=False)
-        with _c_stdout_silenced():  # qpOASES prints its licence banner on the C stdout when it is created
-            self.qp = ca.conic("nmpc_qp", settings.qp_solver, {"h": ca.Sparsity.dense(n, n),
-                                                               "a": ca.Sparsity.dense(m, n)}, opts)
-            self._prime()
+        self._qp_spec = (settings.qp_solver, {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(m, n)}, opts)
+        self.qp = self._new_qp()
         D = np.eye(M) - np.eye(M, k=-1)  # command differences (the first against the previous command)
         self.D = D
         self.plan: np.ndarray | None = None
@@ -313,15 +311,19 @@ class Nmpc:
     def reset(self) -> None:
         self.plan = None
         self.offset = 0.0
-        self._prime()
+        self.qp = self._new_qp()
 
-    def _prime(self) -> None:
-        """Solve one fixed QP: the solver may start from its last solution (qpOASES's hot start), so every
-        launch starts it from the same one, whatever launch ran before (the same seed, the same study on
-        any number of workers)."""
+    def _new_qp(self) -> ca.Function:
+        """A QP solver with fresh memory: qpOASES hot-starts from its last solution, so each launch gets its
+        own and starts from nothing, whatever launch ran before (the same seed gives the same study on any
+        number of workers)."""
+        solver, sparsity, opts = self._qp_spec
         n, m = self._qp_size
-        self.qp(h=np.eye(n), g=np.zeros(n), a=np.zeros((m, n)), lba=-np.ones(m), uba=np.ones(m),
-                lbx=-np.ones(n), ubx=np.ones(n))
+        with _c_stdout_silenced():  # qpOASES prints its licence banner on the C stdout when it is created
+            qp = ca.conic("nmpc_qp", solver, sparsity, opts)
+            qp(h=np.eye(n), g=np.zeros(n), a=np.zeros((m, n)), lba=-np.ones(m), uba=np.ones(m),
+               lbx=-np.ones(n), ubx=np.ones(n))
+        return qp
 
     def _rollout(self, z0: np.ndarray, plan: np.ndarray, d: np.ndarray, request: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -340,7 +342,11 @@ class Nmpc:
         :attr:`offset` (the set-point when not coordinated)."""
         if not self.coordinated:
             return np.full(np.shape(t), self.model.setpoint)
-        return self.ref.request_at(np.minimum(t, self.ref.lockup_time), self.model.setpoint) + self.offset
+        return self._reference_request(t) + self.offset
+
+    def _reference_request(self, t: np.ndarray | float) -> np.ndarray:
+        """The reference's request at ``t``, held from its lock-up on, rad/s (coordinated only)."""
+        return self.ref.request_at(np.minimum(t, self.ref.lockup_time), self.model.setpoint)
 
     def solve(self, t0: float, z0: np.ndarray, p_prev: float, d: np.ndarray) -> tuple[float, int, str]:
         """The command (bar) for the interval from ``t0`` (valve time), the iterations and the status."""
@@ -362,7 +368,7 @@ class Nmpc:
         ps = s.pressure_scale / BAR
         # the request offset (coordinated): tracked to 0, within the request's range and its rate limit
         off0 = self.offset
-        base = self.request(t0 + h * np.arange(M)) - off0 if self.coordinated else None
+        base = self._reference_request(t0 + h * np.arange(M)) if self.coordinated else None
         if base is not None:
             o_lo = max(self.r_lo - float(base.min()), off0 - self.dr_max)
             o_hi = min(self.r_hi - float(base.max()), off0 + self.dr_max)
@@ -475,8 +481,7 @@ class NmpcController:
         v = drive.scenario.vehicle
         R, i_t = v.wheel_radius, drive.i_t
         # beyond what the model already has: the nominal car's grade force and rolling resistance
-        extra = (mass * math.sin(math.atan(grade)) - v.mass * math.sin(math.atan(v.grade))) * G \
-            + v.davis_a * (mass / v.mass - 1.0)
+        extra = grade_force(dc.replace(v, mass=mass, grade=grade)) - grade_force(v) + v.davis_a * (mass / v.mass - 1.0)
         self._load_prior = extra * R / i_t / LOAD_SCALE
         # a governed engine droops by load / Kp before its integrator catches up: the stall guard expects it
         kp = drive.scenario.engine.governor_gain if drive.scenario.engine.governor != "none" else 0.0

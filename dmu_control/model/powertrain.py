@@ -484,10 +484,20 @@ _RELEASE_CAP = 2.0
 def hill_release_at_rest(sc: Scenario, torque: float, i_t: float) -> float:
     """The hill-start brake's released share with the car at rest and the engine delivering ``torque`` (N m)
     for long enough: its release state's equilibrium (0 without a hill-start brake)."""
-    f_hold = sc.vehicle.hill_hold_margin * grade_force(sc.vehicle)
-    if f_hold <= 0.0:
+    if _hold_capacity(sc) <= 0.0:
         return 0.0
-    return min(max(torque, 0.0) * i_t / sc.vehicle.wheel_radius / f_hold, _RELEASE_CAP)
+    return float(_release_demand(_NUM, torque, sc, i_t))
+
+
+def _hold_capacity(sc: Scenario) -> float:
+    """The hill-start brake's holding force at rest, N (0 on level track or downhill)."""
+    return sc.vehicle.hill_hold_margin * grade_force(sc.vehicle)
+
+
+def _release_demand(bk: Backend, torque: Any, sc: Scenario, i_t: float) -> Any:
+    """The released share the engine torque ``torque`` (N m) asks for: its wheel force through the gear over
+    the brake's capacity, at most :data:`_RELEASE_CAP`."""
+    return bk.fmin(bk.fmax(torque, 0.0) * (i_t / sc.vehicle.wheel_radius) / _hold_capacity(sc), _RELEASE_CAP)
 
 
 def _hill_hold(b: ChainBuilder, sc: Scenario, signal: Callable[[Backend, Env], Any], i_t: float,
@@ -512,15 +522,14 @@ def _hill_hold(b: ChainBuilder, sc: Scenario, signal: Callable[[Backend, Env], A
     zero (no roll-back, no step).
     """
     veh = sc.vehicle
-    f_hold = veh.hill_hold_margin * grade_force(veh)
+    f_hold = _hold_capacity(sc)
     if not veh.hill_hold or f_hold <= 0.0:
         return
     R, tau = veh.wheel_radius, veh.hill_hold_release_time
     names["hill_hold"] = "hill_hold"
 
     def release_rate(bk: Backend, env: Env) -> Any:
-        demand = bk.fmin(bk.fmax(signal(bk, env), 0.0) * (i_t / R) / f_hold, _RELEASE_CAP)
-        return bk.fmax(demand - env.aux("hill_release"), 0.0) / tau
+        return bk.fmax(_release_demand(bk, signal(bk, env), sc, i_t) - env.aux("hill_release"), 0.0) / tau
 
     b.aux_state("hill_release", hill_release_at_rest(sc, torque0, i_t), release_rate)
     b.brake("hill_hold", "vehicle", normal_force=lambda bk, env: f_hold * bk.fmax(1.0 - env.aux("hill_release"), 0.0),
@@ -594,9 +603,9 @@ def _converter_launch(b: ChainBuilder, sc: Scenario, schedule: PressureSchedule,
 
 def _engine(b: ChainBuilder, sc: Scenario, variant: str, schedule: PressureSchedule | None,
             names: dict[str, str | None], engine_model: bool, load0: float = 0.0
-            ) -> Callable[[Backend, Env], Any]:
+            ) -> tuple[Callable[[Backend, Env], Any], float]:
     """Governor, torque lag, drag map and the engine's torque source (the paper's torque source from rest);
-    returns the source's torque law (the engine's torque signal)."""
+    returns the source's torque law (the engine's torque signal) and its start-equilibrium torque, N m."""
     e = sc.engine
     idealised = variant in FROM_REST
     w0 = 0.0 if idealised else e.initial_speed
@@ -609,7 +618,7 @@ def _engine(b: ChainBuilder, sc: Scenario, variant: str, schedule: PressureSched
         def signal(bk: Backend, env: Env) -> Any:
             return env.u("Mk")
         b.torque("engine_torque", "engine", signal, role="engine")
-        return signal
+        return signal, 0.0
     names["engine_model"] = "governed"
     w_set0 = schedule.w_set[0] if schedule is not None and schedule.w_set is not None else e.speed_setpoint
     integral0, torque0, _ = _start_equilibrium(sc, w0, w_set0, load0)
@@ -633,7 +642,7 @@ def _engine(b: ChainBuilder, sc: Scenario, variant: str, schedule: PressureSched
     def torque(bk: Backend, env: Env) -> Any:
         return base(bk, env) + env.u("Mk")
     b.torque("engine_torque", "engine", torque, role="engine")
-    return torque
+    return torque, torque0
 
 
 def build_drive(
@@ -715,12 +724,12 @@ def build_drive(
             load0 = start_load(sc, variant, float(schedule.p_pa[0]), w0)
             clutch_in = _lamellar_clutch(b, sc, schedule, names, w0, _start_equilibrium(sc, w0, 0.0, load0)[2])
     names["clutch_in"] = clutch_in
-    signal = _engine(b, sc, variant, schedule if variant != "flexible" else None, names, engine_model, load0)
+    signal, torque0 = _engine(b, sc, variant, schedule if variant != "flexible" else None, names, engine_model,
+                              load0)
     # Mr is defined on the clutch output shaft (paper: converted to shaft 3a).
     b.torque("Mr_input", "gearbox_in", lambda bk, env: -env.u("Mr"), role="resistance")
     if resistance_model:
         _resistance(b, sc)
-        torque0 = _start_equilibrium(sc, w0, e.speed_setpoint, load0)[1] if engine_model and w0 > 0 else 0.0
-        _hill_hold(b, sc, signal, sc.i_t(g), torque0, names)
+        _hill_hold(b, sc, signal, sc.i_t(g), torque0 if w0 > 0 else 0.0, names)
     chain = b.build()
     return Drive(sc, variant, g, chain, schedule if variant != "flexible" else None, names)
