@@ -21,14 +21,17 @@ after the hydraulics' dead time.  Per sample:
    no copy), the command piecewise constant.  The cost is a Gauss-Newton
    least-squares tracking of the offline optimum (its slip and passenger
    acceleration, each relative to a scale, and its command), plus the command's
-   rate; the command's range and rate limit are bounds, the engine's stall
-   guard (``guard_margin`` above the design's stall margin) a row with a
-   penalised slack (soft: a heavy car may need it).  With engine coordination
+   rate; the command's range and rate limit are bounds, the design's stall
+   margin a row with a stiff penalised slack (soft: a heavy car may need it),
+   and, with an engine-speed reference, a guard ``guard_margin`` below the
+   reference's engine speed a softer least-squares penalty where the
+   linearisation point falls below it (a weak engine at full load cannot
+   always hold it).  With engine coordination
    the ECU also plays the optimum's engine-speed request, and one more
    decision, an offset of the whole request over the horizon (idle..rated,
-   rate-limited, costing its size), lets the stall row raise it where a heavy
-   car on a grade would lug the engine.  The linearisation is condensed in
-   NumPy (the horizon's sensitivities) into a dense QP of 2 x intervals + 1
+   rate-limited, costing its size), lets the engine's floors raise it where a
+   heavy car on a grade would lug the engine.  The linearisation is condensed
+   in NumPy (the horizon's sensitivities) into a dense QP of 2 x intervals + 1
    variables solved by qpOASES (measured faster than OSQP, DAQP and qrqp on
    it, ``benchmarks/mpc_speed.py``).  One QP per sample
    (``iterations = 1``) is the real-time iteration; more are SQP iterations.  A
@@ -125,8 +128,9 @@ class NmpcSettings:
         command: on the nominal railcar_laden the launch cost was 26 % above the offline optimum's at 0.3,
         4 % at 5, 0.2 % without sensor noise).
     slack_weight : float
-        Weight of the stall-guard slack (per 10 rad/s below the guard; measured over the 48 hardest of
-        200 sampled railcar_laden cars: 30 of them succeed at 1000, 28 at 3000, 27 at 300).
+        Weight of the slack of the stall-margin row (per 10 rad/s below ``engine.stall_speed +
+        optimization.stall_margin``; measured when the guard was that row too, over the 48 hardest of 200
+        sampled railcar_laden cars: 30 of them succeed at 1000, 28 at 3000, 27 at 300).
     lock_slip : float
         |measured slip| at or below which the clutch counts as locked, rad/s.
     lock_samples : int
@@ -153,6 +157,15 @@ class NmpcSettings:
         runs it; the row raises the request before the engine lugs.  On a known extra load
         (:meth:`NmpcController.know_load`) the guard is lifted by the governor's droop on it, up to the
         idle speed.
+    guard_weight : float
+        Weight of the guard (per 10 rad/s below it), a least-squares penalty on the intervals where the
+        linearisation point runs the engine below the guard, beside the stall-margin row: a weak engine at
+        full load cannot hold the reference's speed whatever the request, and a guard as stiff as the stall
+        margin then swings the command (the engine recovers, the pressure rises, it sags again: a 5 Hz
+        surge the passengers feel).  Measured over the 73 of 200 sampled railcar_laden cars on more than
+        25 per mille: 61 succeed at 1000 (the stiff guard), 64 at 300, 67 at 100 and at 30; the nominal
+        launch is the same at all of them (the guard is inactive there).  As a second slack of the stall
+        row the QP took up to 40 ms at the p99 instead of 3 ms (qpOASES's active set cycled).
     known_load : bool
         The control unit knows the car's mass (load weighing) and the grade (route data) before it moves
         (:meth:`NmpcController.know_load`); ``False``: it assumes the nominal car on level track.
@@ -176,6 +189,7 @@ class NmpcSettings:
     coordinate_engine: bool = True
     request_scale: float = 100.0 * RPM
     guard_margin: float = 30.0 * RPM
+    guard_weight: float = 100.0
     known_load: bool = True
 
     @property
@@ -353,14 +367,15 @@ class Nmpc:
         s, M, h = self.s, self.M, self.h
         tt = t0 + h * np.arange(1, M + 1)
         s_ref, a_ref, p_ref = self.ref.at(tt)
-        # the stall guard: the engine no further than guard_margin below the reference's engine speed, and
-        # never below the design's stall margin;
-        if self.ref.engine_speed is not None and s.guard_margin > 0:
-            # a known extra load lifts it by the governor's droop on that load, up to the idle speed
+        # the engine's floors: the design's stall margin, a QP row with a stiff slack (slack_weight); with an
+        # engine-speed reference also a guard no further than guard_margin below it (a known extra load lifts
+        # it by the governor's droop on that load, up to the idle speed), a softer penalty (guard_weight) on
+        # the intervals the linearisation point takes below it: a weak engine at full load cannot always
+        # hold it, and a stiff guard then swings the command (see NmpcSettings.guard_weight)
+        w_guard = None
+        if self.ref.engine_speed is not None and s.guard_margin > 0 and s.guard_weight > 0:
             w_ref = self.ref.engine_speed_at(tt) - s.guard_margin
             w_guard = np.maximum(self.w_min, w_ref + np.minimum(self.droop, np.maximum(self.r_lo - w_ref, 0.0)))
-        else:
-            w_guard = np.full(M, self.w_min)
         p_ref = p_ref / BAR
         if self.plan is None:
             self.plan = np.full(M, p_prev)
@@ -387,15 +402,22 @@ class Nmpc:
             r = np.r_[(Y[:, 1] - s_ref) / s.slip_scale, (Y[:, 4] - a_ref) / s.accel_scale,
                       (plan - p_ref) / ps, wr * diff, off / rs, np.zeros(M)]
             Z, z1, o1 = np.zeros((M, M)), np.zeros((M, 1)), np.zeros((1, M))
-            # the offset guards the stall margin only: it does not chase the tracked slip and acceleration
+            # the offset guards the engine only: it does not chase the tracked slip and acceleration
             J = np.block([[dY[:, 1, :] / s.slip_scale, z1, Z], [dY[:, 4, :] / s.accel_scale, z1, Z],
                           [np.eye(M) / ps, z1, Z], [wr * self.D, z1, Z], [o1, np.ones((1, 1)) / rs, o1],
                           [Z, z1, s.slack_weight * np.eye(M)]])
+            if w_guard is not None:
+                below = np.nonzero(Y[:, 0] < w_guard)[0]
+                if below.size:  # the guard's penalty, (w - w_guard) / 10 rad/s per unit of guard_weight
+                    gw = s.guard_weight / 10.0
+                    r = np.r_[r, gw * (Y[below, 0] - w_guard[below])]
+                    J = np.vstack([J, np.hstack([gw * dY[below, 0, :], gw * dR[below, 0:1],
+                                                 np.zeros((below.size, M))])])
             H = J.T @ J + 1e-8 * np.eye(J.shape[1])
             g = J.T @ r
             # rows: stall margin (w + dw - w_min) / 10 + slack >= 0; command rate
             A = np.block([[dY[:, 0, :] / 10.0, dR[:, 0:1] / 10.0, np.eye(M)], [self.D, z1, Z]])
-            lba = np.r_[-(Y[:, 0] - w_guard) / 10.0, -self.dp_max - diff]
+            lba = np.r_[-(Y[:, 0] - self.w_min) / 10.0, -self.dp_max - diff]
             uba = np.r_[np.full(M, np.inf), self.dp_max - diff]
             lbx = np.r_[self.p_lo - plan, o_lo - off, np.zeros(M)]
             ubx = np.r_[self.p_hi - plan, o_hi - off, np.full(M, np.inf)]
