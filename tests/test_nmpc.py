@@ -23,7 +23,7 @@ from dmu_control.closedloop.nmpc import (
 from dmu_control.config.scenario import load, resolve
 from dmu_control.core.units import BAR, RPM
 from dmu_control.model.engine import SPEED_REQUEST
-from dmu_control.studies.robustness import apply_sample
+from dmu_control.studies.robustness import apply_sample, draw_samples, engagement_metrics
 
 NOMINAL = {"mass_kg": 48000.0, "mu_factor": 1.0, "mu_slope_factor": 1.0, "engine_torque_factor": 1.0,
            "lag_factor": 1.0, "grade": 0.0, "kiss_error_bar": 0.0, "dead_time_s": 0.02}
@@ -141,6 +141,26 @@ def test_a_weak_engine_on_a_grade_gets_a_higher_request(laden, optimum):
     raised = w - ref.request_at(res.t, 0.0)
     assert raised.max() > 20.0 * RPM
     assert res.y["n1"].min() > laden.engine.stall_speed
+
+
+def test_a_guard_the_engine_cannot_hold_is_soft(laden, optimum):
+    """Sample 39 of the study (51 t on 39 per mille, a kiss point 0.28 bar high): at full load the engine
+    cannot hold the guard 30 rpm below the reference's engine speed.  A guard as stiff as the stall
+    margin swings the command into a surge the passengers feel (filtered jerk over its limit); the
+    default, softer guard launches the car within every limit."""
+    ref, _ = optimum
+    car = apply_sample(laden, draw_samples(laden, 40, 0)[39])
+    verdicts = {}
+    for weight in (NmpcSettings().guard_weight, NmpcSettings().slack_weight):
+        ctrl = make_nmpc(laden, reference=ref, settings=NmpcSettings(guard_weight=weight))
+        ctrl.know_car(car)
+        verdicts[weight] = engagement_metrics(run_nmpc(car, ctrl, 6.25).result, car)
+    soft, stiff = verdicts.values()
+    assert NmpcSettings().guard_weight < NmpcSettings().slack_weight
+    assert soft["success"], soft["failure"]
+    assert stiff["failure"] == "jerk"
+    assert stiff["passenger_filtered_peak_abs_jerk_m_s3"] > 1.5 * laden.comfort.jerk_limit
+    assert soft["min_engine_speed_rpm"] * RPM > laden.engine.stall_speed
 
 
 def test_the_known_mass_and_grade_start_the_load_term(laden, optimum):

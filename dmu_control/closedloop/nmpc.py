@@ -385,8 +385,10 @@ class Nmpc:
         off0 = self.offset
         base = self._reference_request(t0 + h * np.arange(M)) if self.coordinated else None
         if base is not None:
-            o_lo = max(self.r_lo - float(base.min()), off0 - self.dr_max)
-            o_hi = min(self.r_hi - float(base.max()), off0 + self.dr_max)
+            in_lo, in_hi = self.r_lo - float(base.min()), self.r_hi - float(base.max())
+            o_lo, o_hi = max(in_lo, off0 - self.dr_max), min(in_hi, off0 + self.dr_max)
+            if o_lo > o_hi:  # the reference's request moves the offset out of range faster than its rate limit
+                o_lo = o_hi = float(np.clip(off0, in_lo, in_hi))  # the range wins (else the QP is infeasible)
         else:
             o_lo = o_hi = 0.0
         off = float(np.clip(off0, o_lo, o_hi))

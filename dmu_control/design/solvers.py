@@ -111,6 +111,9 @@ def _probe(solver: str, name: str, value: OptionValue) -> str | None:
         S = ca.nlpsol("probe", solver, {"x": x, "f": (x - 1) ** 2}, {"print_time": False,
                                                                     solver: {**quiet, name: value}})
         S(x0=0.0)  # fatrop reads its options only when it solves
+        if S.stats().get("return_status") == "Invalid_Option":  # IPOPT accepts some options, then stops on them
+            return ("it stops at its start-up on it: Invalid_Option, e.g. a linear solver whose library is "
+                    "not installed or a value outside the option's range")
     except RuntimeError as exc:
         # the last line of CasADi's message, without its ".../file.cpp:123: " location
         return re.sub(r"^\S*\.\w+:\d+:\s*", "", str(exc).strip().splitlines()[-1].strip())
@@ -186,6 +189,10 @@ class SolverSet:
         except RuntimeError as exc:  # fatrop checks its options only when it solves
             raise _option_error(exc, self.solver, self.overrides, self.origins) from None
         dt = time.perf_counter() - t0
+        if self.overrides and S.stats().get("return_status") == "Invalid_Option":
+            bad = _rejected(self.solver, self.overrides, self.origins)  # the user's option, named
+            if bad is not None:
+                raise bad
         out = {k: np.array(r[k]).ravel() for k in ("x", "lam_x", "lam_g", "f")}
         return out, S.stats(), dt
 

@@ -89,3 +89,17 @@ def test_scenario_options_must_be_a_table_of_scalars(tmp_path):
         load(_scenario_with(tmp_path, "solver_options = 3"))
     assert load(_scenario_with(tmp_path, 'solver_options = { max_iter = 50, mu_strategy = "monotone" }')
                 ).optimization.solver_options == {"max_iter": 50, "mu_strategy": "monotone"}
+
+
+def test_an_option_ipopt_accepts_then_stops_on_is_named(tmp_path, capsys):
+    """IPOPT takes ``linear_solver = "ma27"`` when the problem is built and stops at its start-up
+    (Invalid_Option) without the HSL library: the error names the option, not only the status."""
+    path = _scenario_with(tmp_path, 'solver_options = { linear_solver = "ma27" }')
+    out = tmp_path / "opt"
+    rc = main(["optimize", str(path), "--N", "12", "--no-baseline", "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    if rc == 0:  # an HSL library is installed on this machine: nothing to name
+        pytest.skip("IPOPT found MA27 here")
+    assert rc == EXIT_BAD_INPUT
+    assert len(err) == 1 and "optimization.solver_options.linear_solver" in err[0] and str(path) in err[0]
+    assert "Invalid_Option" in err[0] and not out.exists()
