@@ -424,7 +424,8 @@ class Nmpc:
             lbx = np.r_[self.p_lo - plan, o_lo - off, np.zeros(M)]
             ubx = np.r_[self.p_hi - plan, o_hi - off, np.full(M, np.inf)]
             try:
-                sol = self.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+                with _c_stdout_silenced():  # qpOASES prints its failures; the status records them
+                    sol = self.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
                 ok = bool(self.qp.stats().get("success", False))
             except RuntimeError:
                 ok = False
