@@ -151,10 +151,10 @@ class NmpcSettings:
         raises the request where the engine would otherwise fall below its stall margin (a heavy car, a
         steep grade), held over the horizon and rate-limited like the request itself.
     guard_margin : float
-        How far the stall row lets the engine fall below the reference's engine speed, rad/s (never below
+        How far the guard lets the engine fall below the reference's engine speed, rad/s (never below
         the offline design's stall margin, ``engine.stall_speed + optimization.stall_margin``; 0: the
         stall margin alone).  A heavy car on a grade pulls the engine down from where the nominal launch
-        runs it; the row raises the request before the engine lugs.  On a known extra load
+        runs it; the guard raises the request before the engine lugs.  On a known extra load
         (:meth:`NmpcController.know_load`) the guard is lifted by the governor's droop on it, up to the
         idle speed.
     guard_weight : float
