@@ -80,23 +80,28 @@ __all__ = ["EngagementReference", "Estimator", "MpcRun", "MpcStep", "Nmpc", "Nmp
            "run_nmpc"]
 
 
+_DEVNULL: int | None = None  # one descriptor of /dev/null per process (the QP of every sample is silenced)
+
+
 @contextlib.contextmanager
 def _c_stdout_silenced() -> Iterator[None]:
     """File descriptor 1 to /dev/null for the block (output of C code, which ``sys.stdout`` does not see)."""
+    global _DEVNULL
     try:
         fd = sys.stdout.fileno()
     except (AttributeError, OSError, ValueError):  # no real stdout (captured): nothing to silence
         yield
         return
     sys.stdout.flush()
+    if _DEVNULL is None:
+        _DEVNULL = os.open(os.devnull, os.O_WRONLY)
     saved = os.dup(fd)
     try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), fd)
-            try:
-                yield
-            finally:
-                os.dup2(saved, fd)
+        os.dup2(_DEVNULL, fd)
+        try:
+            yield
+        finally:
+            os.dup2(saved, fd)
     finally:
         os.close(saved)
 
