@@ -1,15 +1,19 @@
 """Speed of the event-exact start-up simulation, and its accuracy against RK4.
 
-Builds the ``railcar_laden`` lamellar drive and its :class:`Simulator` once,
-runs it twice (the first run builds the integrators, the second compiles the
-output, event and right-hand-side functions to C, cached on disk; both must give identical
-outputs), then times repeated 5 s start-ups (median wall time over ``--runs``
-runs; target <= 10 ms on a 2-core machine) and, for comparison, the same with
-``compiled=False`` (CasADi's VM only, as without a C compiler).  In the same
-run a fixed-step RK4
-reference (``dt = 1e-5`` s) is simulated and the maximum relative error of the
-speeds ``n1``, ``n2`` and ``v`` on the common 1 ms grid is printed with
-PASS/FAIL against 1e-6.
+Builds the ``railcar_laden`` lamellar drive and its :class:`Simulator` once
+(default integrator ``dop853``), runs it twice (the first run builds the
+integrators and integrates with CVODES on CasADi's VM; the second compiles
+the output and event functions and DOP853's integrator to C, cached on disk),
+then times repeated 5 s start-ups (median wall time over ``--runs`` runs;
+target <= 10 ms on a 2-core machine).  In the same run, for comparison:
+
+* the baseline, CVODES compiled (``method="cvodes"``, the integrator before
+  DOP853), timed the same way, and the ratio of the medians; its compiled and
+  VM runs must give identical outputs;
+* the same with ``compiled=False`` (CasADi's VM only, as without a C compiler);
+* a fixed-step RK4 reference (``dt = 1e-5`` s): the maximum relative error of
+  the speeds ``n1``, ``n2`` and ``v`` on the common 1 ms grid, of the timed
+  (DOP853) runs and of the first (CVODES) run, with PASS/FAIL against 1e-6.
 
 Usage::
 
@@ -76,16 +80,15 @@ def main(argv: list[str] | None = None) -> int:
     drive = build_drive(sc, args.variant)
     sim = Simulator(drive, rtol=args.rtol)
     t_build = time.perf_counter() - t0
-    # first run: builds the integrators of every visited mode (lazily), CasADi's VM evaluates the outputs
+    # first run: builds the integrators of every visited mode (lazily); CVODES on CasADi's VM
     t0 = time.perf_counter()
-    exact = sim.run(args.t_end)
+    first = sim.run(args.t_end)
     t_first = time.perf_counter() - t0
-    # second run: compiles the output and event functions (C, cached on disk: fast on a later start)
+    # second run: compiles the output and event functions and the DOP853 integrators (C, cached on disk)
     t0 = time.perf_counter()
     second = sim.run(args.t_end)
     t_second = time.perf_counter() - t0
     compiled = bool(second.stats["compiled_outputs"])
-    same = all(np.array_equal(exact.y[k], second.y[k]) for k in exact.y)
 
     def timed(s: Simulator) -> list[float]:
         out = []
@@ -103,7 +106,12 @@ def main(argv: list[str] | None = None) -> int:
         ref_sim.run(args.t_end)
         ref_sim.run(args.t_end)
         med_ref = statistics.median(timed(ref_sim))
-    # the same without a C compiler (CasADi's VM only), for comparison
+    # the baseline: CVODES throughout, compiled from the second run (its compiled and VM runs: identical)
+    cv = Simulator(drive, rtol=args.rtol, method="cvodes")
+    cv_first, cv_second = cv.run(args.t_end), cv.run(args.t_end)
+    same = all(np.array_equal(cv_first.y[k], cv_second.y[k]) for k in cv_first.y)
+    med_cv = statistics.median(timed(cv))
+    # the same without a C compiler (CasADi's VM only)
     vm = Simulator(drive, rtol=args.rtol, compiled=False)
     vm.run(args.t_end)
     med_vm = statistics.median(timed(vm))
@@ -115,13 +123,19 @@ def main(argv: list[str] | None = None) -> int:
 
     h = sim.h
     grid = np.round(np.arange(0.0, args.t_end + h / 2, h), 9)
-    errors = {}
-    for k in ("n1", "n2", "v"):
-        ye, yr = on_grid(exact, k, grid), on_grid(ref, k, grid)
-        errors[k] = float(np.max(np.abs(ye - yr)) / max(float(np.max(np.abs(yr))), 1e-300))
-    worst = max(errors.values())
+
+    def rel_errors(res: object, base: object) -> dict[str, float]:
+        out = {}
+        for k in ("n1", "n2", "v"):
+            ye, yr = on_grid(res, k, grid), on_grid(base, k, grid)
+            out[k] = float(np.max(np.abs(ye - yr)) / max(float(np.max(np.abs(yr))), 1e-300))
+        return out
+
+    errors, errors_first = rel_errors(second, ref), rel_errors(first, ref)
+    between = max(rel_errors(second, first).values())
+    worst = max(*errors.values(), *errors_first.values())
     ok = worst <= TOL
-    lock_e, lock_r = exact.lockup_time(), ref.lockup_time()
+    lock_e, lock_r = second.lockup_time(), ref.lockup_time()
 
     out = {
         "scenario": args.scenario,
@@ -135,19 +149,25 @@ def main(argv: list[str] | None = None) -> int:
         "first_run_s": t_first,
         "second_run_s": t_second,
         "compiled_outputs": compiled,
-        "compiled_equals_vm": same,
+        "method": second.stats["method"],
+        "first_run_method": first.stats["method"],
+        "cvodes_compiled_equals_vm": same,
         "median_run_s": med,
+        "median_run_cvodes_s": med_cv,
+        "ratio_to_cvodes": med / med_cv,
         "median_run_vm_only_s": med_vm,
         "min_run_s": min(times),
         "max_run_s": max(times),
         "target_s": TARGET_S,
         "meets_target": med <= TARGET_S,
-        "n_samples": len(exact.t),
-        "events_between_samples": exact.stats["events_between_samples"],
-        "events": [(e.t, e.element, e.mode) for e in exact.events],
+        "n_samples": len(second.t),
+        "events_between_samples": second.stats["events_between_samples"],
+        "events": [(e.t, e.element, e.mode) for e in second.events],
         "rk4_dt_s": args.dt,
         "rk4_s": t_rk4,
         "rk4_rel_error": errors,
+        "rk4_rel_error_first_run": errors_first,
+        "first_vs_timed_rel_diff": between,
         "rk4_lockup_diff_s": (None if lock_e is None or lock_r is None else abs(lock_e - lock_r)),
         "tolerance": TOL,
         "pass": ok,
@@ -158,24 +178,27 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(out, indent=2))
     else:
         print(f"scenario {args.scenario}, {args.variant}, {args.t_end:g} s start-up, rtol {out['rtol']:g}, "
-              f"{len(exact.t)} samples, "
-              f"events {[(round(e.t, 4), e.element, e.mode) for e in exact.events]}")
-        print(f"build (drive + Simulator): {1e3 * t_build:.1f} ms; first run (builds the integrators): "
-              f"{1e3 * t_first:.1f} ms; second run (compiles the output functions"
-              f"{'' if compiled else ': no C compiler, VM kept'}): {1e3 * t_second:.1f} ms; "
-              f"outputs of the two runs {'identical' if same else 'DIFFER'}")
-        print(f"median wall time over {len(times)} runs: {1e3 * med:.2f} ms "
+              f"{len(second.t)} samples, "
+              f"events {[(round(e.t, 4), e.element, e.mode) for e in second.events]}")
+        print(f"build (drive + Simulator): {1e3 * t_build:.1f} ms; first run ({first.stats['method']}, builds the "
+              f"integrators): {1e3 * t_first:.1f} ms; second run ({second.stats['method']}, compiles"
+              f"{'' if compiled else ': no C compiler, VM kept'}): {1e3 * t_second:.1f} ms; the two runs agree to "
+              f"{between:.1e} (relative)")
+        print(f"median wall time over {len(times)} runs ({second.stats['method']}): {1e3 * med:.2f} ms "
               f"(min {1e3 * min(times):.2f}, max {1e3 * max(times):.2f}; target <= {1e3 * TARGET_S:.0f} ms: "
-              f"{'met' if med <= TARGET_S else 'NOT met'}); without compiling (CasADi VM only): "
-              f"{1e3 * med_vm:.2f} ms")
+              f"{'met' if med <= TARGET_S else 'NOT met'})")
+        print(f"baseline, CVODES compiled (method='cvodes'), same runs: median {1e3 * med_cv:.2f} ms; "
+              f"ratio {med / med_cv:.2f}; its compiled and VM outputs {'identical' if same else 'DIFFER'}")
+        print(f"without compiling (CasADi VM only, CVODES): {1e3 * med_vm:.2f} ms")
         if med_ref is not None:
             print(f"lamellar reference ({args.reference_scenario}), same runs: median {1e3 * med_ref:.2f} ms; "
                   f"{args.variant} / lamellar = {med / med_ref:.2f}")
         print(f"RK4 reference dt = {args.dt:g} s: {t_rk4:.2f} s (build + run)")
-        print("max relative error vs RK4 on the 1 ms grid: "
+        print("max relative error vs RK4 on the 1 ms grid, timed runs: "
               + ", ".join(f"{k} {v:.2e}" for k, v in errors.items())
               + (f"; lock-up time difference {out['rk4_lockup_diff_s']:.2e} s" if out["rk4_lockup_diff_s"]
-                 is not None else ""))
+                 is not None else "")
+              + "; first run: " + ", ".join(f"{k} {v:.2e}" for k, v in errors_first.items()))
         print(f"{'PASS' if ok else 'FAIL'}: worst {worst:.2e} {'<=' if ok else '>'} {TOL:g}")
     return 0 if ok and same else 1
 

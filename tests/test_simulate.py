@@ -212,12 +212,23 @@ def test_adaptive_call_lengths_change_nothing_but_the_restarts(name):
 
 
 def test_simulator_is_reusable_and_deterministic():
+    """The first run integrates with CVODES on CasADi's VM, the later ones with compiled DOP853 (where a
+    C compiler is found): runs with the same integrator are identical, and the two agree to the
+    tolerance."""
     sim = Simulator(build_drive(shipped("paper_dmmu"), "lamellar"))
     r1 = sim.run(3.0)
     r2 = sim.run(3.0)
-    np.testing.assert_array_equal(r1.t, r2.t)
-    np.testing.assert_array_equal(r1.x, r2.x)
-    assert r1.events == r2.events
+    r3 = sim.run(3.0)
+    assert r1.stats["method"] == "cvodes"
+    if shutil.which("cc"):
+        assert r2.stats["method"] == "dop853" and r2.stats["integrator_calls"]["cvodes"] == 0
+    np.testing.assert_array_equal(r2.t, r3.t)
+    np.testing.assert_array_equal(r2.x, r3.x)
+    assert r2.events == r3.events
+    assert [(e.element, e.mode) for e in r1.events] == [(e.element, e.mode) for e in r2.events]
+    assert max(abs(a.t - b.t) for a, b in zip(r1.events, r2.events)) < 1e-9
+    k = np.searchsorted(r2.t, 2.5)
+    np.testing.assert_allclose(r1.x[:, :k], r2.x[:, :k], rtol=1e-8, atol=1e-10)
     # and it matches the default-length run up to 3 s
     r0, _ = run("paper_dmmu", "lamellar")
     k = np.searchsorted(r0.t, 2.5)
@@ -226,10 +237,10 @@ def test_simulator_is_reusable_and_deterministic():
 
 @pytest.mark.parametrize("variant", ["lamellar", "flexible"])
 def test_compiled_outputs_equal_the_vm_bit_for_bit(variant, monkeypatch):
-    """From the second run on the output and event maps and the integrators' right-hand side and
-    Jacobian are compiled C: the result must not change."""
+    """With CVODES throughout, from the second run on the output and event maps and the integrators'
+    right-hand side and Jacobian are compiled C: the result must not change."""
     d = build_drive(shipped("railcar_laden"), variant)
-    sim = Simulator(d)
+    sim = Simulator(d, method="cvodes")
     r1, r2 = sim.run(5.0), sim.run(5.0)
     assert r1.stats["compiled_outputs"] is False and r1.stats["compiled_integrators"] is False
     if shutil.which("cc"):
@@ -240,7 +251,9 @@ def test_compiled_outputs_equal_the_vm_bit_for_bit(variant, monkeypatch):
         np.testing.assert_array_equal(r1.energy[k], r2.energy[k])
     assert r1.events == r2.events
     # never compiled, and without a compiler: the same numbers
-    assert Simulator(d, compiled=False).run(5.0).stats["compiled_outputs"] is False
+    never = Simulator(d, compiled=False)
+    assert [never.run(5.0).stats["compiled_outputs"] for _ in range(2)] == [False, False]
+    np.testing.assert_array_equal(never.run(5.0).y["jerk"], r1.y["jerk"])  # the default method, never compiled
     one_shot = Simulator(d, adaptive=False)  # sweep samples, per-sample plants: never by default
     assert [one_shot.run(1.0).stats["compiled_outputs"] for _ in range(2)] == [False, False]
     monkeypatch.setenv("CC", "/nonexistent/cc")

@@ -33,8 +33,10 @@ from dmu_control.core.output import atomic_file
 
 log = logging.getLogger(__name__)
 
-#: Flags: no fast-math and no FMA contraction, so the compiled code rounds as CasADi's VM does.
-CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off")
+#: Flags: no fast-math and no FMA contraction, so the compiled code rounds as CasADi's VM does;
+#: ``-fno-semantic-interposition`` lets the compiler inline CasADi's helpers (``casadi_sq``, ...) that
+#: the generated code exports (measured: a third of a right-hand side's time was those calls).
+CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-semantic-interposition")
 
 _loaded: dict[str, list[ca.Function]] = {}
 _failed: set[str] = set()
@@ -102,40 +104,78 @@ def compile_functions(Fs: list[ca.Function], name: str, build: bool = True) -> l
         The compiled functions in the order of ``Fs`` (same names, inputs
         and outputs), or ``None`` as for :func:`compile_function`.
     """
-    if not enabled():
-        return None
-    cc = _compiler()
-    if cc is None:
+    if not enabled() or _compiler() is None:
         return None
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for F in Fs:
         cg.add(F)
     src = cg.dump()
-    key = hashlib.sha256("\0".join([src, ca.__version__, platform.machine(), platform.system(),
-                                    " ".join(cc), " ".join(CFLAGS)]).encode()).hexdigest()[:24]
+    key = _key(src)
     if key in _loaded:
         return _loaded[key]
-    if key in _failed:
-        return None
-    lib = cache_dir() / f"{name}_{key}.so"
-    if not build and not lib.exists():
+    lib = compile_source(src, name, build=build)
+    if lib is None:
         return None
     try:
-        if not lib.exists():
-            # atomic: a concurrent process sees no half-written library
-            with atomic_file(lib) as out:
-                c_file = out.parent / f"{name}.c"  # scratch, removed with the temporary folder
-                c_file.write_text(src)
-                proc = subprocess.run([*cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"],
-                                      capture_output=True, text=True, timeout=120, check=False)
-                if proc.returncode != 0:
-                    raise OSError(proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "compiler failed")
         G = [ca.external(F.name(), str(lib)) for F in Fs]
-    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
-        log.debug("compiling %s failed (%s); CasADi's VM evaluates it", name, exc)
+    except RuntimeError as exc:  # a cached library that does not load: not kept for the next run
+        log.debug("loading %s failed (%s); CasADi's VM evaluates it", lib, exc)
         _failed.add(key)
-        if isinstance(exc, RuntimeError):  # a cached library that does not load: not kept for the next run
-            lib.unlink(missing_ok=True)
+        lib.unlink(missing_ok=True)
         return None
     _loaded[key] = G
     return G
+
+
+def _key(src: str) -> str:
+    """The cache key of a source: it, the CasADi version, the platform, the compiler and its flags."""
+    cc = _compiler() or []
+    return hashlib.sha256("\0".join([src, ca.__version__, platform.machine(), platform.system(),
+                                     " ".join(cc), " ".join(CFLAGS)]).encode()).hexdigest()[:24]
+
+
+def compile_source(src: str, name: str, build: bool = True) -> Path | None:
+    """The shared library of the C source ``src`` (compiled once per machine, cached), or ``None``.
+
+    Parameters
+    ----------
+    src : str
+        C source (e.g. CasADi-generated code and a driver calling it).
+    name : str
+        Base name of the library.
+    build : bool
+        False: only a library this machine has already compiled is returned.
+
+    Returns
+    -------
+    pathlib.Path or None
+        The library; ``None`` when compiling is disabled, no compiler is found
+        or the compiler fails (logged at debug level once per source).
+    """
+    if not enabled():
+        return None
+    cc = _compiler()
+    if cc is None:
+        return None
+    key = _key(src)
+    if key in _failed:
+        return None
+    lib = cache_dir() / f"{name}_{key}.so"
+    if lib.exists():
+        return lib
+    if not build:
+        return None
+    try:
+        # atomic: a concurrent process sees no half-written library
+        with atomic_file(lib) as out:
+            c_file = out.parent / f"{name}.c"  # scratch, removed with the temporary folder
+            c_file.write_text(src)
+            proc = subprocess.run([*cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"],
+                                  capture_output=True, text=True, timeout=120, check=False)
+            if proc.returncode != 0:
+                raise OSError(proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "compiler failed")
+    except (OSError, subprocess.SubprocessError) as exc:
+        log.debug("compiling %s failed (%s); CasADi's VM evaluates it", name, exc)
+        _failed.add(key)
+        return None
+    return lib

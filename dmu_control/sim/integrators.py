@@ -1,4 +1,4 @@
-"""Integrators of one mode: CVODES (variable step) and a fixed-step RK4 reference.
+"""Integrators of one mode: DOP853 and CVODES (variable step), and a fixed-step RK4 reference.
 
 Each backend builds, for a :class:`~dmu_control.sim.modes.Mode`, a *chunk*
 integrator over ``n`` output steps, a *step* integrator over one interval
@@ -18,6 +18,7 @@ import casadi as ca
 import numpy as np
 
 from dmu_control.core.errors import IntegratorError
+from dmu_control.sim.dop853 import OK, compiled_driver
 from dmu_control.sim.modes import Fast
 
 if TYPE_CHECKING:
@@ -148,6 +149,128 @@ class CvodesBackend:
             pin[0], pin[1], pin[2], pin[3], pin[4:] = t0, Hv, w[0], w[1], uh
             (xf,) = _trigger(F, t0)
             return t0 + Hv * grid, xf[:nd], xf[nd:] * es
+
+        return run
+
+
+class Dop853Backend:
+    """Dormand-Prince 8(5,3) with dense output as compiled C (:mod:`dmu_control.sim.dop853`), else CVODES.
+
+    The default.  Once the simulator compiles (from its second run, see
+    :class:`~dmu_control.sim.simulate.Simulator`) each mode is integrated by
+    DOP853's loop compiled to C with the mode's right-hand side.  Before
+    that, and without a C compiler, :class:`CvodesBackend` integrates: DOP853
+    needs about four times CVODES's right-hand-side evaluations, which in
+    CasADi's VM are the dearer part.  The two agree to the tolerance, not to
+    the last bit (measured on the shipped start-ups at rtol 1e-10: about 1e-8
+    relative against RK4 for both).  Steps are at most ``h_max`` (s).  A call
+    that DOP853 cannot finish -- Hairer's stiffness test fires after
+    :data:`~dmu_control.sim.dop853.STIFF_BUDGET` steps (a very stiff coupling,
+    a large governor gain against a small inertia), the step size collapses
+    or the right-hand side is not finite -- is redone by CVODES with BDF,
+    which also names the likely cause if it fails too.  ``calls`` counts the
+    calls each integrator made.
+    """
+
+    name = "dop853"
+
+    def __init__(self, rtol: float, atol: float, e_scale: float, h_max: float) -> None:
+        self.tol = np.array([rtol, atol, 0.0], float)  # (rtol, atol, longest step in the call's variable)
+        self.h_max = float(h_max)
+        self.e_scale = float(e_scale)
+        self.cvodes = CvodesBackend(rtol, atol, e_scale)  # before compiling, and without a compiler
+        self.stiff = CvodesBackend(rtol, atol, e_scale)  # where DOP853 gives up
+        self.stiff.opts["linear_multistep_method"] = "bdf"
+        self.calls = {"dop853": 0, "cvodes": 0}
+
+    def _driver(self, m: Mode) -> Any:
+        """The mode's compiled driver (``None`` before the simulator compiles, or without a compiler)."""
+        if not m.sim.compile_now:
+            return None
+        if "dop853" not in m._drivers:
+            m._drivers["dop853"] = compiled_driver(m._dae_sx(self.e_scale))
+        return m._drivers["dop853"]
+
+    def _counted(self, run: Callable[..., Any]) -> Callable[..., Any]:
+        """A CVODES integrator whose calls are counted."""
+        calls = self.calls
+
+        def counted(*args: Any) -> Any:
+            calls["cvodes"] += 1
+            return run(*args)
+
+        return counted
+
+    def _solver(self, m: Mode, drv: Any, grid: np.ndarray) -> Callable[..., Any]:
+        """``solve(t0, x0, H, uh, w) -> (states, energies)`` at ``grid`` (in ``s``, the plant's time being
+        ``t0 + H s``), or ``None`` where DOP853 gives up (the call is then CVODES's)."""
+        sim = m.sim
+        nd, es = sim.nd, self.e_scale
+        p = np.zeros(4 + len(sim.held))
+        y0 = np.zeros(nd + sim.nq)  # the energies start at 0 J in every call
+        tol, calls = self.tol, self.calls
+
+        def solve(t0: float, x0: np.ndarray, H: float, uh: np.ndarray, w: Window) -> Any:
+            y0[:nd] = x0
+            p[0], p[1], p[2], p[3], p[4:] = t0, H, w[0], w[1], uh
+            tol[2] = self.h_max / H
+            status, Y, _, _ = drv(y0, p, tol, grid)
+            if status != OK:
+                calls["cvodes"] += 1
+                return None
+            calls["dop853"] += 1
+            return Y[:nd], Y[nd:] * es
+
+        return solve
+
+    def make_chunk(self, m: Mode, n: int) -> Chunk:
+        drv = self._driver(m)
+        if drv is None:
+            return self._counted(self.cvodes.make_chunk(m, n))
+        grid = np.arange(1, n + 1) * m.sim.h
+        solve = self._solver(m, drv, grid)
+        stiff: list[Chunk] = []
+
+        def run(t0: float, x0: np.ndarray, uh: np.ndarray, w: Window) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            r = solve(t0, x0, 1.0, uh, w)
+            if r is None:
+                stiff[:] = stiff or [self.stiff.make_chunk(m, n)]
+                return stiff[0](t0, x0, uh, w)
+            return t0 + grid, r[0], r[1]
+
+        return run
+
+    def make_step(self, m: Mode) -> Step:
+        drv = self._driver(m)
+        if drv is None:
+            return self._counted(self.cvodes.make_step(m))
+        solve = self._solver(m, drv, np.ones(1))
+        stiff: list[Step] = []
+
+        def run(t0: float, x0: np.ndarray, H: float, uh: np.ndarray, w: Window) -> tuple[np.ndarray, np.ndarray]:
+            r = solve(t0, x0, H, uh, w)
+            if r is None:
+                stiff[:] = stiff or [self.stiff.make_step(m)]
+                return stiff[0](t0, x0, H, uh, w)
+            return r[0][:, 0], r[1][:, 0]
+
+        return run
+
+    def make_fine(self, m: Mode, n: int) -> Fine:
+        drv = self._driver(m)
+        if drv is None:
+            return self._counted(self.cvodes.make_fine(m, n))
+        grid = np.arange(1, n + 1) / n
+        solve = self._solver(m, drv, grid)
+        stiff: list[Fine] = []
+
+        def run(t0: float, x0: np.ndarray, H: float, uh: np.ndarray,
+                w: Window) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            r = solve(t0, x0, H, uh, w)
+            if r is None:
+                stiff[:] = stiff or [self.stiff.make_fine(m, n)]
+                return stiff[0](t0, x0, H, uh, w)
+            return t0 + H * grid, r[0], r[1]
 
         return run
 

@@ -167,6 +167,7 @@ class Mode:
         self._mapped: dict[int, Fast] = {}
         self._compiled_maps: dict[str, Fast | None] = {}
         self._dae_c: dict[float, ca.Function | None] = {}
+        self._drivers: dict[str, Any] = {}  # compiled DOP853 drivers (sim.integrators)
         self._t, self._x, self._uh, self._w, self._xdot, self._qdot = t, x, uh, w, xdot, qdot_int
 
     @staticmethod

@@ -58,7 +58,7 @@ from dmu_control.core.errors import ModelError
 from dmu_control.model.chain import BACKWARD, FORWARD, MODE_NAMES, NUMPY, STUCK
 from dmu_control.model.powertrain import DRIVE_OUTPUTS
 from dmu_control.sim.events import locate, time_to_zero
-from dmu_control.sim.integrators import CvodesBackend, RK4Backend
+from dmu_control.sim.integrators import CvodesBackend, Dop853Backend, RK4Backend
 from dmu_control.sim.modes import EV_TOL, NO_WINDOW, Mode
 from dmu_control.sim.plant import ChainPlant, Plant, as_plant, plant_derivatives, plant_kinks
 from dmu_control.sim.results import Event, Segment, SimulationResult
@@ -72,6 +72,11 @@ OUTPUT_KEYS: tuple[str, ...] = DRIVE_OUTPUTS
 _KINK_SPACING = 0.1  # s: a kink this far from the others and from t = 0 ends an integrator call
 _ZOOM = 16  # samples of a finer look between two samples where the detector fired
 _ZOOM_DEPTH = 6  # finer looks at most (an interval of 1 ms down to 0.06 ns)
+#: DOP853's longest step, in output steps: its embedded error estimate holds for steps short against the
+#: dynamics; far longer ones (measured: 0.28 s on the paper's governed engine, where the first-order
+#: governor pole is 33 rad/s) left 170 times the tolerance at the step's end and more in the dense output
+#: between (paper_dmmu's engine speed: 1.4e-4 rad/s off RK4 uncapped, 2.9e-8 with this cap, 1.1e-7 CVODES).
+MAX_STEP_OUTPUTS = 20
 Window = tuple[float, float]
 
 
@@ -110,6 +115,7 @@ class _Run:
     t_last_event: float = -1.0
     n_between: int = 0  # events found between two samples by the detector
     n_acc: int = 0  # samples of the current integrator call kept so far
+    calls0: dict[str, int] | None = None  # the backend's call counts at the start of the run
 
 
 def default_settings(plant: Any) -> SimSettings:
@@ -133,8 +139,11 @@ class Simulator:
         :class:`SimSettings`'s defaults).
     rtol, output_step : float, optional
         Override the settings' values.
-    method : {"cvodes", "rk4"}
-        ``rk4`` is a fixed-step reference with step ``dt``.
+    method : {"dop853", "cvodes", "rk4"}
+        ``dop853`` (default): Dormand-Prince 8(5,3) with dense output, CVODES
+        where it finds the mode stiff (:class:`~dmu_control.sim.integrators.Dop853Backend`);
+        ``cvodes``: CVODES (Adams-Moulton) throughout; ``rk4``: a fixed-step
+        reference with step ``dt``.
     dt : float
         RK4 step, s.
     chunk : float
@@ -178,7 +187,7 @@ class Simulator:
     """
 
     def __init__(self, plant: Plant | Any, settings: SimSettings | None = None, *, rtol: float | None = None,
-                 output_step: float | None = None, method: str = "cvodes", dt: float = 1e-5, chunk: float = 0.25,
+                 output_step: float | None = None, method: str = "dop853", dt: float = 1e-5, chunk: float = 0.25,
                  max_chunk: float = 2.0, adaptive: bool = True, held_inputs: Sequence[str] = (),
                  compiled: bool | None = None) -> None:
         self.plant = as_plant(plant)
@@ -198,12 +207,14 @@ class Simulator:
         self.K = max(1, round(chunk / self.h))
         self.K_max = max(self.K, round(max_chunk / self.h))
         self.K_min = min(self.K, 16)
-        self.adaptive = bool(adaptive) and method == "cvodes"
+        self.adaptive = bool(adaptive) and method in ("dop853", "cvodes")
         rtol_ = self.settings.rtol
-        if method == "cvodes":
+        if method == "dop853":
+            self.backend: Any = Dop853Backend(rtol_, 0.01 * rtol_, self._energy_scale(), MAX_STEP_OUTPUTS * self.h)
+        elif method == "cvodes":
             # atol = rtol / 100: states that start at zero (vehicle speed, angles) are resolved
             # relatively from the first steps, as the analytic tests demand
-            self.backend: Any = CvodesBackend(rtol_, 0.01 * rtol_, self._energy_scale())
+            self.backend = CvodesBackend(rtol_, 0.01 * rtol_, self._energy_scale())
         elif method == "rk4":
             self.backend = RK4Backend(dt)
         else:
@@ -369,6 +380,7 @@ class Simulator:
         if u_held:
             self._set_held(u_held)
         st = self._start(t_end, x0, controller)
+        st.calls0 = dict(getattr(self.backend, "calls", {}))
         while st.t < t_end - 1e-12:
             if st.t >= st.next_sample - 1e-9 * self.h:
                 self._controller_tick(st)
@@ -643,12 +655,16 @@ class Simulator:
         y = {k: Y[i] for i, k in enumerate(self.series_names)}
         energy = {k: Q[i] for i, k in enumerate(self.chain.energy_keys)}
         modes = np.concatenate(Ms, axis=0) if Ms else np.zeros((len(T), 0), int)
+        calls = {k: v - (st.calls0 or {}).get(k, 0) for k, v in getattr(self.backend, "calls", {}).items()}
+        used = [k for k, v in calls.items() if v] or [self.backend.name]
         stats: dict[str, Any] = {
-            "method": self.backend.name, "n_samples": len(T), "events_between_samples": st.n_between,
+            # the integrators this run called (a DOP853 simulator's first run is CVODES's, see Dop853Backend)
+            "method": "+".join(used), "integrator_calls": calls,
+            "n_samples": len(T), "events_between_samples": st.n_between,
             "compiled_outputs": self.compile_now and any(
                 C is not None for m in self._modes.values() for C in m._compiled_maps.values()),
             "compiled_integrators": self.compile_now and any(
-                C is not None for m in self._modes.values() for C in m._dae_c.values())}
+                C is not None for m in self._modes.values() for C in (*m._dae_c.values(), *m._drivers.values()))}
         if self.held:
             Uall = np.concatenate(Us, axis=1)
             stats["held_inputs"] = {n: Uall[i] for i, n in enumerate(self.held)}
