@@ -82,3 +82,21 @@ def test_a_broken_cached_library_is_replaced(tmp_path, monkeypatch):
     assert not lib.exists()  # ... and the next process compiles it afresh
     compiled._failed.clear()
     assert compiled.compile_function(F) is not None and lib.exists()
+
+
+@needs_cc
+def test_a_sample_loop_equals_the_vm_bit_for_bit_at_any_length_and_layout(tmp_path, monkeypatch):
+    """compile_loop: one call over n samples; C-ordered, sliced and empty inputs; a function named like the
+    loop's own variables (``out``)."""
+    monkeypatch.setenv("DMU_CONTROL_CACHE", str(tmp_path))
+    x, y, z = ca.SX.sym("x", 3), ca.SX.sym("y"), ca.SX.sym("z", 0)
+    F = ca.Function("out", [x, y, z], [ca.vertcat(ca.sin(x[0]) * y, ca.fmax(x[2], y) / 3, ca.fmin(x[1], 0.5))])
+    L = compiled.compile_loop(F)
+    assert L is not None
+    rng = np.random.default_rng(2)
+    for n in (1, 7, 1000):
+        big = rng.normal(size=(5, n)) * 10  # C order: the rows 1..3 are a strided view
+        X, Y, Z = big[1:4], rng.normal(size=(1, n)), np.zeros((0, n))
+        np.testing.assert_array_equal(L(X, Y, Z), np.array(F.map(n)(X, Y, Z)))
+    with pytest.raises(ValueError, match="column-vector"):
+        compiled.compile_loop(ca.Function("m", [x], [ca.repmat(x, 1, 2)]))

@@ -18,6 +18,7 @@ evaluation: compiling is an optimisation, never a requirement.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import logging
 import os
@@ -26,8 +27,10 @@ import shlex
 import shutil
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from dmu_control.core.output import atomic_file
 
@@ -179,3 +182,81 @@ def compile_source(src: str, name: str, build: bool = True) -> Path | None:
         _failed.add(key)
         return None
     return lib
+
+
+#: A loop over the samples around one generated function: input ``i`` of sample ``k`` at
+#: ``ins[i] + k * lds[i]``, the output at ``out + k * ldo`` (``dmu_`` names: the function's own name,
+#: e.g. ``out``, must not be shadowed).
+_LOOP = r"""
+CASADI_SYMBOL_EXPORT int dmu_loop(const double** dmu_ins, const long long* dmu_lds, double* dmu_out,
+                                  long long dmu_ldo, long long dmu_n) {
+  const casadi_real* dmu_arg[@SZ_ARG@];
+  casadi_real* dmu_res[@SZ_RES@];
+  casadi_int dmu_iw[@SZ_IW@];
+  casadi_real dmu_w[@SZ_W@];
+  long long dmu_i, dmu_k;
+  for (dmu_k = 0; dmu_k < dmu_n; ++dmu_k) {
+    for (dmu_i = 0; dmu_i < @N_IN@; ++dmu_i)
+      dmu_arg[dmu_i] = dmu_ins[dmu_i] ? dmu_ins[dmu_i] + dmu_k * dmu_lds[dmu_i] : 0;
+    dmu_res[0] = dmu_out + dmu_k * dmu_ldo;
+    if (@NAME@(dmu_arg, dmu_res, dmu_iw, dmu_w, 0)) return 1;
+  }
+  return 0;
+}
+"""
+
+
+class SampleLoop:
+    """A compiled function evaluated at ``n`` samples (the columns of its inputs) in one call.
+
+    The generated code is CasADi's for the function itself, as in a
+    ``map``: the results equal CasADi's VM to the last bit, with no block
+    size to pad to and no copies of the inputs.
+    """
+
+    def __init__(self, fn: Any, n_in: int, n_out: int) -> None:
+        self._fn, self.n_in, self.n_out = fn, n_in, n_out
+        self._ptrs = (ctypes.c_void_p * n_in)()
+        self._lds = (ctypes.c_longlong * n_in)()
+
+    def __call__(self, *cols: np.ndarray) -> np.ndarray:
+        """The output (rows) at the samples (columns of ``cols``, one array per input)."""
+        n = cols[0].shape[1]
+        keep = []
+        for i, c in enumerate(cols):
+            if c.shape[0] == 0:
+                self._ptrs[i], self._lds[i] = None, 0
+                continue
+            if c.dtype != np.float64 or (c.shape[0] > 1 and c.strides[0] != 8):
+                c = np.asfortranarray(c, dtype=np.float64)
+            keep.append(c)
+            self._ptrs[i], self._lds[i] = c.ctypes.data, (c.strides[1] // 8 if n > 1 else c.shape[0])
+        out = np.empty((self.n_out, n), order="F")
+        if self._fn(self._ptrs, self._lds, out.ctypes.data, self.n_out, n):
+            raise RuntimeError("the compiled function failed")
+        return out
+
+
+def compile_loop(F: ca.Function) -> SampleLoop | None:
+    """``F`` (column-vector inputs, one dense column output) as a compiled :class:`SampleLoop`, or ``None``
+    where compiling is not possible (as :func:`compile_function`)."""
+    if F.n_out() != 1 or F.size2_out(0) != 1 or not F.sparsity_out(0).is_dense() \
+            or any(F.size2_in(i) != 1 for i in range(F.n_in())):
+        raise ValueError("compile_loop needs column-vector inputs and one dense column output")
+    cg = ca.CodeGenerator(f"{F.name()}_loop.c", {"with_header": False})
+    cg.add(F)
+    loop = _LOOP
+    for k, v in {"SZ_ARG": max(F.sz_arg(), 1), "SZ_RES": max(F.sz_res(), 1), "SZ_IW": max(F.sz_iw(), 1),
+                 "SZ_W": max(F.sz_w(), 1), "N_IN": F.n_in(), "NAME": F.name()}.items():
+        loop = loop.replace(f"@{k}@", str(v))
+    lib = compile_source(cg.dump() + loop, f"{F.name()}_loop")
+    if lib is None:
+        return None
+    try:
+        fn = ctypes.CDLL(str(lib)).dmu_loop
+    except (OSError, AttributeError):  # a cached library that does not load: not kept for the next run
+        lib.unlink(missing_ok=True)
+        return None
+    fn.restype = ctypes.c_int
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong]
+    return SampleLoop(fn, F.n_in(), F.nnz_out(0))

@@ -24,15 +24,14 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
-from dmu_control.core.compiled import compile_function, compile_functions
+from dmu_control.core.compiled import SampleLoop, compile_functions, compile_loop
 from dmu_control.model.chain import CASADI, STUCK
 
 if TYPE_CHECKING:
     from dmu_control.sim.simulate import Simulator
 
 EV_TOL = 1e-9  # an event function below -EV_TOL (1 + |g|) has crossed zero
-BLOCK = 256  # samples per evaluation of the mapped output and event functions
-MIN_COMPILED = 32  # fewer samples: CasADi's VM (the padding of a block would cost more)
+BLOCK = 256  # samples per evaluation of the mapped output and event functions in CasADi's VM
 #: Scale of the break-away detector carried by a stuck element's dissipation state (see :class:`Mode`).
 DETECTOR_GAIN = 1e-20
 NO_WINDOW = (-np.inf, np.inf)
@@ -165,7 +164,7 @@ class Mode:
         self._step: Any = None
         self._fine: dict[int, Any] = {}
         self._mapped: dict[int, Fast] = {}
-        self._compiled_maps: dict[str, Fast | None] = {}
+        self._compiled_maps: dict[str, SampleLoop | None] = {}
         self._dae_c: dict[float, ca.Function | None] = {}
         self._drivers: dict[str, Any] = {}  # compiled DOP853 drivers (sim.integrators)
         self._t, self._x, self._uh, self._w, self._xdot, self._qdot = t, x, uh, w, xdot, qdot_int
@@ -190,24 +189,23 @@ class Mode:
             self._mapped[k] = Fast(F.map(n) if n > 1 else F, [0, 1, 2], [0])
         return self._mapped[k]
 
-    def _compiled(self, F: ca.Function, key: str) -> Fast | None:
-        """``F`` mapped over :data:`BLOCK` samples as compiled C (``None`` without a compiler)."""
+    def _compiled(self, F: ca.Function, key: str) -> SampleLoop | None:
+        """``F`` over any number of samples as compiled C (``None`` without a compiler)."""
         if key not in self._compiled_maps:
-            C = compile_function(F.map(BLOCK))
-            self._compiled_maps[key] = None if C is None else Fast(C, [0, 1, 2], [0])
+            self._compiled_maps[key] = compile_loop(F)
         return self._compiled_maps[key]
 
     def _eval(self, F: ca.Function, key: str, T: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """``F`` at the samples: compiled in blocks once the simulator is run repeatedly, else in
-        CasADi's VM.  With ``adaptive=False`` (one-shot simulators) in blocks of one fixed map size:
-        a new map per length costs more to build than the padding of the last block costs to
-        evaluate."""
+        """``F`` at the samples: compiled once the simulator is run repeatedly, else in CasADi's VM.
+
+        In the VM with ``adaptive=False`` (one-shot simulators) in blocks of one fixed map size: a new
+        map per length costs more to build than the padding of the last block costs to evaluate."""
         n = len(T)
         cols = (T[None, :], X, U)
-        if n >= MIN_COMPILED and self.sim.compile_now:
+        if self.sim.compile_now:
             C = self._compiled(F, key)
             if C is not None:
-                return blockwise(C, *cols)
+                return C(*cols)
         if n == 1 or self.sim.adaptive:  # a simulator for repeated runs: one map per length (cached)
             return self._map(F, key, n)(*cols)[0]
         return blockwise(self._map(F, key, BLOCK), *cols)

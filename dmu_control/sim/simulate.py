@@ -312,31 +312,54 @@ class Simulator:
         x[nc:2 * nc] = w - Minv * (G.T @ lam)
         return x
 
+    def _holding(self, t: float, x: np.ndarray, modes: Sequence[int]) -> dict[int, tuple[float, float, float]]:
+        """``j -> (lam, cap, |lam| - cap)`` for each stuck clutch ``j`` of ``modes`` at ``(t, x)``.
+
+        From the mode set's compiled event functions (rows ``cap -+ lam``, :class:`Mode`) once that set
+        is built -- about 40 times cheaper -- else from the chain evaluated numerically.
+        """
+        m = self._modes.get(tuple(int(v) for v in modes))
+        out: dict[int, tuple[float, float, float]] = {}
+        if m is not None:
+            g = m.events(np.array([self._tm(t)]), x[:, None], self._uh[:, None])[:, 0]
+            for j, mode in enumerate(modes):
+                if mode == STUCK:
+                    lo, hi = float(g[2 * j]), float(g[2 * j + 1])  # cap - lam, cap + lam
+                    out[j] = (0.5 * (hi - lo), 0.5 * (hi + lo), -min(lo, hi))
+            return out
+        ev = self._eval_num(t, x, modes)
+        for j, c in enumerate(self.chain.clutches):
+            if modes[j] == STUCK:
+                lam, cap = float(ev["lam"][c.name]), float(ev["cap"][c.name])
+                out[j] = (lam, cap, abs(lam) - cap)
+        return out
+
     def consistent_modes(self, t: float, x: np.ndarray, modes: Sequence[int]) -> list[int]:
         """Release stuck clutches whose needed torque exceeds the static capacity."""
         modes = list(modes)
         for _ in range(len(modes) + 1):
-            ev = self._eval_num(t, x, modes)
             worst, excess = None, 0.0
-            for j, c in enumerate(self.chain.clutches):
-                if modes[j] != STUCK:
-                    continue
-                lam, cap = float(ev["lam"][c.name]), float(ev["cap"][c.name])
-                over = abs(lam) - cap
+            held = self._holding(t, x, modes)
+            for j, (_, cap, over) in held.items():
                 if over > EV_TOL * (1.0 + cap) and over > excess:
                     worst, excess = j, over
             if worst is None:
                 return modes
-            lam = float(ev["lam"][self.chain.clutches[worst].name])
-            modes[worst] = FORWARD if lam > 0 else BACKWARD
+            modes[worst] = FORWARD if held[worst][0] > 0 else BACKWARD
         raise ModelError("no consistent clutch mode set found")
 
     def initial_modes(self, t: float, x: np.ndarray) -> list[int]:
         """Modes at ``(t, x)``: sliding by the sign of the slip, else stuck if the capacity holds."""
-        ev = self._eval_num(t, x, [FORWARD] * len(self.chain.clutches))
+        forward = (FORWARD,) * len(self.chain.clutches)
+        m = self._modes.get(forward)
+        if m is not None:  # its event rows are (slip, 1) per clutch
+            slips = m.events(np.array([self._tm(t)]), x[:, None], self._uh[:, None])[0::2, 0]
+        else:
+            ev = self._eval_num(t, x, list(forward))
+            slips = np.array([float(ev["slip"][c.name]) for c in self.chain.clutches])
         modes = []
-        for c in self.chain.clutches:
-            s = float(ev["slip"][c.name])
+        for s in slips:
+            s = float(s)
             modes.append(STUCK if abs(s) <= 1e-12 * (1 + abs(s)) else (FORWARD if s > 0 else BACKWARD))
         return self.consistent_modes(t, x, modes)
 
