@@ -73,3 +73,25 @@ def test_a_failure_of_the_fallback_names_its_cause():
     with pytest.raises(IntegratorError, match=r"CV_TOO_MUCH_WORK") as ei:
         sim.run()
     assert "\n" not in str(ei.value)
+
+
+@pytest.mark.parametrize(("name", "variant", "index"),
+                         [("railcar_laden", "lamellar", 3), ("railcar_laden", "flexible", 5),
+                          ("railcar_dhmu", "converter", 7)])
+def test_a_sampled_vehicle_launches_alike_with_both_integrators(name, variant, index):
+    """A vehicle of the robustness study's fleet: the first run (CVODES) and the compiled ones (DOP853) see the
+    same events at the same times and the same speeds (benchmarks/sim_integrators.py runs the fleet)."""
+    from dmu_control.config.scenario import load, resolve
+    from dmu_control.model.powertrain import build_drive
+    from dmu_control.studies.robustness import apply_sample, draw_samples
+
+    sc = load(resolve(name))
+    s = draw_samples(sc, index + 1, 0)[index]
+    sim = Simulator(build_drive(apply_sample(sc, s), variant))
+    r1, r2 = sim.run(8.0), sim.run(8.0)
+    assert (r1.stats["method"], r2.stats["method"]) == ("cvodes", "dop853")
+    assert [(e.element, e.mode) for e in r1.events] == [(e.element, e.mode) for e in r2.events]
+    assert max(abs(a.t - b.t) for a, b in zip(r1.events, r2.events)) < 1e-6
+    assert r1.t.shape == r2.t.shape and np.max(np.abs(r1.t - r2.t)) < 1e-6  # the grid and the event samples
+    for k in ("n1", "n2", "v"):
+        assert np.max(np.abs(r1.y[k] - r2.y[k])) < 1e-6 * np.max(np.abs(r1.y[k]))

@@ -213,7 +213,7 @@ class Dop853Backend:
         def solve(t0: float, x0: np.ndarray, H: float, uh: np.ndarray, w: Window) -> Any:
             y0[:nd] = x0
             p[0], p[1], p[2], p[3], p[4:] = t0, H, w[0], w[1], uh
-            tol[2] = self.h_max / H
+            tol[2] = self.h_max / H if H > 0 else math.inf  # the longest step in s (time t0 + H s)
             status, Y, _, _ = drv(y0, p, tol, grid)
             if status != OK:
                 calls["cvodes"] += 1
