@@ -249,14 +249,22 @@ def compile_loop(F: ca.Function) -> SampleLoop | None:
     for k, v in {"SZ_ARG": max(F.sz_arg(), 1), "SZ_RES": max(F.sz_res(), 1), "SZ_IW": max(F.sz_iw(), 1),
                  "SZ_W": max(F.sz_w(), 1), "N_IN": F.n_in(), "NAME": F.name()}.items():
         loop = loop.replace(f"@{k}@", str(v))
-    lib = compile_source(cg.dump() + loop, f"{F.name()}_loop")
+    fn = compiled_symbol(cg.dump() + loop, f"{F.name()}_loop", "dmu_loop",
+                         [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong])
+    return None if fn is None else SampleLoop(fn, F.n_in(), F.nnz_out(0))
+
+
+def compiled_symbol(src: str, name: str, symbol: str, argtypes: list[Any]) -> Any:
+    """The C function ``symbol`` (returning ``int``) of the library compiled from ``src``, through
+    :mod:`ctypes`; ``None`` where compiling is not possible (as :func:`compile_source`)."""
+    lib = compile_source(src, name)
     if lib is None:
         return None
     try:
-        fn = ctypes.CDLL(str(lib)).dmu_loop
+        fn = getattr(ctypes.CDLL(str(lib)), symbol)
     except (OSError, AttributeError):  # a cached library that does not load: not kept for the next run
         lib.unlink(missing_ok=True)
         return None
     fn.restype = ctypes.c_int
-    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong]
-    return SampleLoop(fn, F.n_in(), F.nnz_out(0))
+    fn.argtypes = argtypes
+    return fn

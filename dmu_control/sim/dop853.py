@@ -38,7 +38,7 @@ import casadi as ca
 import numpy as np
 from scipy.integrate import DOP853 as _SCIPY_DOP853
 
-from dmu_control.core.compiled import compile_source
+from dmu_control.core.compiled import compiled_symbol
 
 OK, STIFF, TOO_SMALL, TOO_MUCH_WORK = 0, 1, 2, 3
 STATUS = {OK: "ok", STIFF: "stiff", TOO_SMALL: "step size too small", TOO_MUCH_WORK: "too many steps"}
@@ -288,14 +288,6 @@ def compiled_driver(dae: dict[str, Any], name: str = "mode_dop853") -> CompiledD
         driver = driver.replace(f"@{key}@", str(value))
     src = cg.dump()
     head = src.index("#include <math.h>") + len("#include <math.h>")
-    lib = compile_source(src[:head] + _INLINE_MINMAX + src[head:] + driver, name)
-    if lib is None:
-        return None
-    try:
-        fn = ctypes.CDLL(str(lib)).dmu_dop853
-    except (OSError, AttributeError):  # a cached library that does not load: not kept for the next run
-        lib.unlink(missing_ok=True)
-        return None
-    fn.restype = ctypes.c_int
-    fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
-    return CompiledDriver(fn, int(dae["x"].shape[0]))
+    fn = compiled_symbol(src[:head] + _INLINE_MINMAX + src[head:] + driver, name, "dmu_dop853",
+                         [ctypes.c_void_p] * 4 + [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p])
+    return None if fn is None else CompiledDriver(fn, int(dae["x"].shape[0]))
