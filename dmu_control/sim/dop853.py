@@ -32,11 +32,12 @@ failure.
 from __future__ import annotations
 
 import ctypes
+import functools
+from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.integrate import DOP853 as _SCIPY_DOP853
 
 from dmu_control.core.compiled import compiled_symbol
 
@@ -52,20 +53,22 @@ STIFF_LIMIT, STIFF_STEPS, NONSTIFF_STEPS = 6.1, 15, 6  # Hairer's stiffness test
 STIFF_BUDGET = 1000
 MAX_STEPS = 200_000  # per call, as CVODES's max_num_steps
 
-#: Coefficients (SciPy's tables of Hairer's DOP853).
-_A = np.asarray(_SCIPY_DOP853.A, float)
-_B = np.asarray(_SCIPY_DOP853.B, float)
-_C = np.asarray(_SCIPY_DOP853.C, float)
-_E3 = np.asarray(_SCIPY_DOP853.E3, float)
-_E5 = np.asarray(_SCIPY_DOP853.E5, float)
-_D = np.asarray(_SCIPY_DOP853.D, float)
-_A_EXTRA = np.asarray(_SCIPY_DOP853.A_EXTRA, float)
-_C_EXTRA = np.asarray(_SCIPY_DOP853.C_EXTRA, float)
 N_STAGES = 12
 
-#: The last stage is evaluated at the end of the step: the stiffness estimate compares it with the
-#: first-same-as-last evaluation there.
-assert _C[N_STAGES - 1] == 1.0 and _A.shape == (N_STAGES, N_STAGES) and _D.shape == (4, 16)
+
+@functools.cache
+def _tables() -> SimpleNamespace:
+    """The coefficients: SciPy's tables of Hairer's DOP853 (imported when a driver is first generated:
+    ``scipy.integrate`` costs about 0.2 s to import, which ``validate`` and ``--help`` need not pay)."""
+    from scipy.integrate import DOP853
+
+    t = SimpleNamespace(**{k: np.asarray(getattr(DOP853, k), float)
+                           for k in ("A", "B", "C", "E3", "E5", "D", "A_EXTRA", "C_EXTRA")})
+    # the last stage is evaluated at the end of the step: the stiffness estimate compares it with the
+    # first-same-as-last evaluation there
+    if not (t.C[N_STAGES - 1] == 1.0 and t.A.shape == (N_STAGES, N_STAGES) and t.D.shape == (4, 16)):
+        raise RuntimeError("scipy.integrate.DOP853's tables are not the expected 12-stage ones")
+    return t
 
 
 def _terms(coeffs: np.ndarray, rows: str = "K") -> str:
@@ -75,17 +78,18 @@ def _terms(coeffs: np.ndarray, rows: str = "K") -> str:
 
 def _step_code() -> str:
     """C statements of one step attempt (stages, solution, error and stiffness estimates)."""
+    T = _tables()
     lines = []
     for s in range(1, N_STAGES):
-        lines.append(f"for (j = 0; j < DOP_N; ++j) ys[j] = y[j] + h * ({_terms(_A[s, :s])});")
-        lines.append(f"if (dop_f(t + {float(_C[s])!r} * h, ys, p, K[{s}], arg, res, iw, w)) goto reject;")
-    lines.append(f"for (j = 0; j < DOP_N; ++j) y_new[j] = y[j] + h * ({_terms(_B)});")
+        lines.append(f"for (j = 0; j < DOP_N; ++j) ys[j] = y[j] + h * ({_terms(T.A[s, :s])});")
+        lines.append(f"if (dop_f(t + {float(T.C[s])!r} * h, ys, p, K[{s}], arg, res, iw, w)) goto reject;")
+    lines.append(f"for (j = 0; j < DOP_N; ++j) y_new[j] = y[j] + h * ({_terms(T.B)});")
     lines.append(f"if (dop_f(t + h, y_new, p, K[{N_STAGES}], arg, res, iw, w)) goto reject;")
     lines.append(f"""e5 = 0.0; e3 = 0.0; sn = 0.0; sd = 0.0;
 for (j = 0; j < DOP_N; ++j) {{
   sc = atol + fmax(fabs(y[j]), fabs(y_new[j])) * rtol;
-  v = ({_terms(_E5)}) / sc; e5 += v * v;
-  v = ({_terms(_E3)}) / sc; e3 += v * v;
+  v = ({_terms(T.E5)}) / sc; e5 += v * v;
+  v = ({_terms(T.E3)}) / sc; e3 += v * v;
   v = K[{N_STAGES}][j] - K[{N_STAGES - 1}][j]; sn += v * v;
   v = y_new[j] - ys[j]; sd += v * v;
 }}
@@ -96,13 +100,14 @@ hl = sd > 0.0 ? fabs(h) * sqrt(sn / sd) : 0.0;""")
 
 def _dense_code() -> str:
     """C statements of the dense output's three extra stages and its seven coefficient vectors."""
+    T = _tables()
     lines = []
-    for a, c in zip(_A_EXTRA, _C_EXTRA):
+    for a, c in zip(T.A_EXTRA, T.C_EXTRA):
         s = len(lines) // 2 + N_STAGES + 1
         lines.append(f"for (j = 0; j < DOP_N; ++j) ys[j] = y[j] + h * ({_terms(a[:s])});")
         lines.append(f"if (dop_f(t + {float(c)!r} * h, ys, p, K[{s}], arg, res, iw, w)) "
                      "{ status = @TOO_SMALL@; goto done; }")
-    rows = [f"F[{3 + i}][j] = h * ({_terms(_D[i])});" for i in range(_D.shape[0])]
+    rows = [f"F[{3 + i}][j] = h * ({_terms(T.D[i])});" for i in range(T.D.shape[0])]
     lines.append("for (j = 0; j < DOP_N; ++j) {")
     lines.append("  F[0][j] = y_new[j] - y[j]; F[1][j] = h * K[0][j] - F[0][j];")
     lines.append("  F[2][j] = 2.0 * F[0][j] - h * (K[12][j] + K[0][j]);")
