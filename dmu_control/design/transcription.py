@@ -246,20 +246,21 @@ Row = tuple[Any, Any, Any, Any]
 
 def _settle_path(cmd: Any, x0: float, duration: float, steps: int = 400) -> Any:
     """``t -> x(t)`` of a command's prescribed settle-window motion from ``x0`` (RK4 on
-    :meth:`Command.settle_derivative`, interpolated)."""
+    :meth:`Command.settle_derivative`, interpolated).
+
+    The RK4 steps are one CasADi ``mapaccum`` call (400 calls of the derivative from Python cost about
+    20 ms per guess); its operations are the step-by-step ones, so the path is the same to the last bit.
+    """
     x = ca.SX.sym("x")
     f = ca.Function("settle_rate", [x], [cmd.settle_derivative(x)])
     h = duration / steps
-    xs = [x0]
-    for _ in range(steps):
-        v = xs[-1]
-        k1 = float(f(v))
-        k2 = float(f(v + 0.5 * h * k1))
-        k3 = float(f(v + 0.5 * h * k2))
-        k4 = float(f(v + h * k3))
-        xs.append(v + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4))
+    k1 = f(x)
+    k2 = f(x + 0.5 * h * k1)
+    k3 = f(x + 0.5 * h * k2)
+    k4 = f(x + h * k3)
+    step = ca.Function("settle_step", [x], [x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    arr = np.concatenate([[float(x0)], np.array(step.mapaccum("settle_steps", steps)(x0)).ravel()])
     ts = np.linspace(0.0, duration, steps + 1)
-    arr = np.array(xs)
     return lambda tq: np.interp(tq, ts, arr)
 
 
