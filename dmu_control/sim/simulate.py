@@ -402,8 +402,9 @@ class Simulator:
         self._uh = np.array([self.chain.inputs[n] for n in self.held], dtype=float)
         if u_held:
             self._set_held(u_held)
+        calls0 = dict(getattr(self.backend, "calls", {}))
         st = self._start(t_end, x0, controller)
-        st.calls0 = dict(getattr(self.backend, "calls", {}))
+        st.calls0 = calls0
         while st.t < t_end - 1e-12:
             if st.t >= st.next_sample - 1e-9 * self.h:
                 self._controller_tick(st)
