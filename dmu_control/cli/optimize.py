@@ -52,6 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_out(args)
+    from dmu_control.core.errors import InfeasibleDesign
     from dmu_control.core.output import csv_text, staged_output
     from dmu_control.design.baselines import best_ramp
     from dmu_control.design.ocp import optimize_schedule, weights_of
@@ -76,11 +77,15 @@ def run(args: argparse.Namespace) -> int:
              f"{st['solve_time_s']:.2f} s; replay confirms (slip energy within "
              f"{100 * opt.validation['slip_energy_rel_error']:.3f} %, lock-up within "
              f"{1e3 * abs(opt.validation['lockup_time_error_s']):.1f} ms)")
-    ramp = None
+    ramp, ramp_note = None, None
     if not args.no_baseline and args.device == "lamellar":  # the ramp grid designs the lamellar launch
         progress(args, "grid search for the best linear ramp")
-        ramp = best_ramp(sc, args.gear, t_max=args.t_max)
-    doc = schedule_document(opt, sc, ramp)
+        try:
+            ramp = best_ramp(sc, args.gear, t_max=args.t_max)
+        except InfeasibleDesign as exc:  # the optimum stands; only its reference is missing
+            ramp_note = str(exc)
+            progress(args, f"no baseline: {exc}")
+    doc = schedule_document(opt, sc, ramp, baseline_note=ramp_note)
     with staged_output(args.out, "optimize") as out:
         out.write_text("schedule.csv", to_csv_text(opt.schedule))
         out.write_json("schedule.json", doc)
@@ -104,5 +109,7 @@ def run(args: argparse.Namespace) -> int:
     if ramp is not None:
         msg += (f" (best ramp: {ramp.metrics_summary['peak_abs_jerk_m_s3']:.3f} m/s^3, "
                 f"{ramp.metrics_summary['slip_energy_J'] / 1e3:.1f} kJ)")
+    elif ramp_note is not None:
+        msg += " (no linear ramp of the grid meets the limits: no baseline)"
     progress(args, msg)
     return 0

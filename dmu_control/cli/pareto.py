@@ -60,6 +60,7 @@ def _run(args: argparse.Namespace, sc: Any, objectives: tuple[str, ...]) -> int:
     import numpy as np
 
     from dmu_control.config.provenance import provenance
+    from dmu_control.core.errors import InfeasibleDesign
     from dmu_control.core.output import ProgressBar, csv_text, staged_output
     from dmu_control.design.baselines import best_ramp
     from dmu_control.design.ocp import ReplayMismatch
@@ -91,10 +92,14 @@ def _run(args: argparse.Namespace, sc: Any, objectives: tuple[str, ...]) -> int:
     if len(rows) + (len(front.dominated) if front is not None else 0) < need:
         raise ReplayMismatch(f"{sc.name}: only {len(rows)} of {n_asked} Pareto points are replay-validated "
                              f"(need {need}); nothing exported")
-    ramp = None
+    ramp, ramp_note = None, None
     if not args.no_baseline:
         progress(args, "best linear ramp (reference point)")
-        ramp = best_ramp(sc, args.gear, t_max=args.t_max)
+        try:
+            ramp = best_ramp(sc, args.gear, t_max=args.t_max)
+        except InfeasibleDesign as exc:  # the front stands; only its reference point is missing
+            ramp_note = str(exc)
+            progress(args, f"no reference point: {exc}")
     ramp_summary = ramp.metrics_summary if ramp is not None else None
     spans = _spans(rows, front)
     with staged_output(args.out, "pareto") as out:
@@ -106,6 +111,7 @@ def _run(args: argparse.Namespace, sc: Any, objectives: tuple[str, ...]) -> int:
                                                                  bounds=[p.bounds for p in front.dominated])
                                                      if front is not None else []),
                                        "baseline_ramp": ramp_summary,
+                                       **({"baseline_ramp_note": ramp_note} if ramp_note else {}),
                                        "provenance": provenance(sc)})
         fig = (front_figure(rows, objectives, spans, ramp_summary) if front is not None
                else pareto_figure(rows, ramp_summary))

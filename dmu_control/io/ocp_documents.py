@@ -15,8 +15,8 @@ from dmu_control.design.converter_ocp import bridge_comparison
 from dmu_control.design.results import SUMMARY_KEYS
 
 
-def schedule_document(opt: Any, sc: Any, ramp: Any = None) -> dict[str, Any]:
-    """The ``schedule.json`` object (see docs/ocp.md)."""
+def schedule_document(opt: Any, sc: Any, ramp: Any = None, baseline_note: str | None = None) -> dict[str, Any]:
+    """The ``schedule.json`` object (see docs/ocp.md); ``baseline_note``: why there is no baseline ramp."""
     st = opt.stats
     doc: dict[str, Any] = {
         "status": st["status"], "success": st["success"], "solver": st["solver"], "N": st["N"],
@@ -39,6 +39,8 @@ def schedule_document(opt: Any, sc: Any, ramp: Any = None) -> dict[str, Any]:
         }
     else:
         doc["baseline_ramp"] = None
+        if baseline_note is not None:
+            doc["baseline_ramp_note"] = baseline_note
     doc["device"] = st.get("device", "lamellar")
     if doc["device"] == "converter":
         doc["bridge"] = bridge_section(opt)

@@ -6,6 +6,7 @@ from collections.abc import Callable
 from typing import Any
 
 from dmu_control.config.scenario import Scenario
+from dmu_control.core.errors import InfeasibleDesign
 from dmu_control.core.output import ProgressBar, Staging, csv_text
 from dmu_control.design.baselines import best_ramp
 from dmu_control.design.ocp import SUMMARY_KEYS, optimize_schedule
@@ -38,17 +39,23 @@ def _f(v: Any, fmt: str) -> str:
 
 
 def sections(st: Staging, sc: Scenario, gear: int, settings: Any, save: FigSaver, log: Callable[[str], None],
-             *, show_bar: bool = True) -> tuple[list[Section], PressureSchedule, PressureSchedule]:
+             *, show_bar: bool = True) -> tuple[list[Section], PressureSchedule | None, PressureSchedule]:
     """Optimal schedule (with replay check and baselines), Pareto front and solver statistics.
 
-    Returns the sections, the best linear ramp and the optimal schedule (the
-    comfort comparison replays both).
+    Returns the sections, the best linear ramp (``None`` when no ramp of the
+    grid meets the limits: the optimum is reported without it) and the
+    optimal schedule (the comfort comparison replays both).
     """
     log("  best linear ramp (grid search)")
-    ramp = best_ramp(sc, gear)
+    try:
+        ramp, no_ramp = best_ramp(sc, gear), None
+    except InfeasibleDesign as exc:  # e.g. on a grade every ramp lugs the engine; the optimum may not
+        ramp, no_ramp = None, str(exc)
+        log(f"  no baseline: {exc}")
+    base = ramp.metrics_summary if ramp is not None else {}
     log("  optimal-control problem")
     opt = optimize_schedule(sc, gear, N=settings.ocp_N, compiled=True)
-    doc = schedule_document(opt, sc, ramp)
+    doc = schedule_document(opt, sc, ramp, baseline_note=no_ramp)
     st.write_text("schedule.csv", to_csv_text(opt.schedule))
     st.write_json("schedule.json", doc)
 
@@ -64,12 +71,14 @@ def sections(st: Staging, sc: Scenario, gear: int, settings: Any, save: FigSaver
     for k in SUMMARY_KEYS:
         label, unit, fmt = _LABELS.get(k, (k, "", "{:.4g}"))
         rows.append([label, unit, _f(opt.metrics.get(k), fmt), _f(opt.replay.get(k), fmt),
-                     _f(ramp.metrics_summary.get(k), fmt)])
+                     _f(base.get(k), fmt)])
     sec.add(Table(["quantity", "unit", "OCP prediction", "replay (simulator)", "best linear ramp"], rows,
                   "Optimum predicted by the OCP, its event-exact replay, and the best linear ramp."))
     imp = doc.get("improvement_over_ramp") or {}
-    sec.add(Para(f"Replayed peak |jerk| is {_f(imp.get('peak_abs_jerk_ratio'), '{:.3f}')} × the best ramp's, slip "
-                 f"energy {_f(imp.get('slip_energy_ratio'), '{:.3f}')} ×. Replay check: slip energy error "
+    against = (f"Replayed peak |jerk| is {_f(imp.get('peak_abs_jerk_ratio'), '{:.3f}')} × the best ramp's, slip "
+               f"energy {_f(imp.get('slip_energy_ratio'), '{:.3f}')} ×." if ramp is not None
+               else f"No baseline: {no_ramp}.")
+    sec.add(Para(f"{against} Replay check: slip energy error "
                  f"{_f(opt.validation.get('slip_energy_rel_error'), '{:.2%}')}, lock-up time error "
                  f"{_f(opt.validation.get('lockup_time_error_s'), '{:.4f}')} s. Active constraints: "
                  f"{', '.join(opt.active_constraints) or 'none'}."))
@@ -78,7 +87,7 @@ def sections(st: Staging, sc: Scenario, gear: int, settings: Any, save: FigSaver
                           ("schedule_jerk", jerk_figure, "Vehicle jerk (from the model)"),
                           ("schedule_slip_power", slip_power_figure, "Clutch slip power")):
         path = save(st, fn(opt, ramp), name)
-        sec.add(Figure(path, f"{cap}: optimal (replay, OCP nodes) vs best linear ramp.",
+        sec.add(Figure(path, f"{cap}: optimal (replay, OCP nodes){' vs best linear ramp' if ramp else ''}.",
                        ["schedule.csv", "schedule.json"]))
 
     objs = ("jerk", "energy", "time")
@@ -94,9 +103,10 @@ def sections(st: Staging, sc: Scenario, gear: int, settings: Any, save: FigSaver
                                   "anchors": front.anchors, "points": prow, "rejected": front.rejected,
                                   "dominated": pareto_rows([p.schedule for p in front.dominated],
                                                            bounds=[p.bounds for p in front.dominated]),
-                                  "baseline_ramp": ramp.metrics_summary})
+                                  "baseline_ramp": ramp.metrics_summary if ramp is not None else None,
+                                  **({"baseline_ramp_note": no_ramp} if no_ramp else {})})
     par = Section("Pareto front: passenger jerk, slip energy and engagement time", anchor="pareto")
-    path = save(st, front_figure(prow, objs, spans, ramp.metrics_summary), "pareto")
+    path = save(st, front_figure(prow, objs, spans, ramp.metrics_summary if ramp is not None else None), "pareto")
     par.add(Figure(path, f"{len(prow)} efficient optima (N = {opt.stats['N']}; the passengers' RMS jerk minimised "
                    "with the engagement time and the slip energy bounded), each replay-validated, and the best "
                    "ramp; the axes start at zero.", ["pareto.csv", "pareto.json"]))
@@ -121,4 +131,4 @@ def sections(st: Staging, sc: Scenario, gear: int, settings: Any, save: FigSaver
         ["Pareto: total solve time [s]", f"{sum(r['solve_time_s'] for r in prow):.3f}"],
         ["Pareto: iterations per point", ", ".join(str(r["iterations"]) for r in prow)],
     ], "IPOPT (MUMPS) on the collocation NLP; Pareto points are warm-started from their neighbour."))
-    return [sec, par, stats], ramp.schedule, opt.schedule
+    return [sec, par, stats], (ramp.schedule if ramp is not None else None), opt.schedule

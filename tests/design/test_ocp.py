@@ -376,3 +376,25 @@ def test_with_a_fill_phase_the_schedule_starts_at_the_command_and_the_replay_con
     assert abs(r.replay_full["slip_energy_J"] - r.metrics["slip_energy_J"]) < 2.0
     # the engagement counts from the command: after the approach, and the replay locks up within an interval
     assert r.metrics["engagement_time_s"] > r.limits.approach.time > h.dead_time + h.fill_time
+
+
+def test_optimize_writes_the_optimum_when_no_linear_ramp_meets_the_limits(tmp_path, monkeypatch):
+    """On a 2 % grade every linear ramp of the grid lugs the engine below its stall margin, while the optimum
+    (its engine-speed request raised) launches within the limits: the optimum is written, exit 0, and the
+    missing baseline is null with its reason (it was an exit 3 after a confirmed optimum)."""
+    from dmu_control.design import baselines as B
+
+    text = (resolve("railcar_laden")).read_text()
+    assert "\ngrade = 0.0" in text
+    f = tmp_path / "grade.toml"
+    f.write_text(text.replace("\ngrade = 0.0", "\ngrade = 0.02"))
+    real = B.best_ramp
+    monkeypatch.setattr(B, "best_ramp",  # a coarser grid: the same verdict, in 6 simulations instead of 56
+                        lambda sc, gear=None, *, t_max=None: real(sc, gear, t_max=t_max, rates=3, offsets=(0.0, 0.5e5)))
+    with pytest.raises(InfeasibleDesign, match="no linear ramp of the grid"):
+        B.best_ramp(load(f), None)
+    out = tmp_path / "o"
+    assert main(["optimize", str(f), "--N", "60", "--out", str(out), "--quiet"]) == 0
+    doc = json.loads((out / "schedule.json").read_text())
+    assert doc["baseline_ramp"] is None and "no linear ramp of the grid" in doc["baseline_ramp_note"]
+    assert doc["validation"]["ok"] and doc["replay"]["min_engine_speed_rpm"] >= doc["limits"]["min_engine_speed_rpm"]

@@ -104,3 +104,21 @@ def test_cli_pareto_weight_sweep_keeps_its_columns(tmp_path):
     header = (out / "pareto.csv").read_text().splitlines()[0].split(",")
     assert header[:3] == ["point", "w_jerk", "w_energy"] and "replay_passenger_rms_jerk_m_s3" in header
     assert json.loads((out / "pareto.json").read_text())["method"] == "weights"
+
+
+def test_cli_pareto_without_a_feasible_ramp_writes_the_front(tmp_path, monkeypatch):
+    """When no linear ramp of the grid meets the limits the front is still written, its reference point null
+    with the reason (it was an exit 3 after a validated front)."""
+    from dmu_control.core.errors import InfeasibleDesign
+    from dmu_control.design import baselines as B
+
+    def no_ramp(sc, gear=None, *, t_max=None):
+        raise InfeasibleDesign(f"{sc.name}: no linear ramp of the grid locks up within t_max = 6 s within the limits")
+
+    monkeypatch.setattr(B, "best_ramp", no_ramp)
+    out = tmp_path / "par"
+    assert main(["pareto", "railcar_laden", "--objectives", "jerk,time", "--points", "3", "--N", "40",
+                 "--out", str(out), "--quiet"]) == 0
+    doc = json.loads((out / "pareto.json").read_text())
+    assert doc["baseline_ramp"] is None and "no linear ramp of the grid" in doc["baseline_ramp_note"]
+    assert doc["points"] and (out / "pareto.png").is_file()
