@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 
 import pytest
@@ -95,3 +96,20 @@ def test_markdown_numbers_equal_json(cases):
             if obj[key] is not None:  # the printed number is the JSON number, rounded
                 digits = re.findall(r"\{:\.(\d+)f\}", fmt)
                 assert float(cell) == pytest.approx(round(obj[key], int(digits[0])), abs=10 ** -int(digits[0]))
+
+
+def test_compare_without_a_feasible_ramp_uses_the_scenarios_own_schedule(tmp_path, monkeypatch):
+    """No linear ramp of the grid within the limits (e.g. a grade that lugs the engine under every ramp): the
+    comparison still runs, the scenario's [pressure] schedule standing in for the ramp (it was an exit 3)."""
+    from dmu_control.cli import main
+    from dmu_control.core.errors import InfeasibleDesign
+    from dmu_control.design import baselines as B
+
+    def no_ramp(sc, gear=None, *, t_max=None):
+        raise InfeasibleDesign(f"{sc.name}: no linear ramp of the grid locks up within t_max = 6 s within the limits")
+
+    monkeypatch.setattr(B, "best_ramp", no_ramp)
+    out = tmp_path / "c"
+    assert main(["compare", "railcar_laden", "--no-optimal", "--no-counterpart", "--out", str(out), "--quiet"]) == 0
+    doc = json.loads((out / "comparison.json").read_text())
+    assert "lamellar_ramp" in [c["case"] for c in doc["cases"]]

@@ -23,6 +23,7 @@ import numpy as np
 from dmu_control.config.counterpart import load_counterpart
 from dmu_control.config.provenance import provenance
 from dmu_control.config.scenario import Scenario, units_of_fields
+from dmu_control.core.errors import InfeasibleDesign
 from dmu_control.core.output import Staging, staged_output
 from dmu_control.design.limits import launches_from_running_engine
 from dmu_control.io.timeseries import timeseries_columns
@@ -67,8 +68,8 @@ def comparison_schedules(sc: Scenario, gear: int, *, optimal: bool = True, N: in
                          log: Log = _nolog) -> tuple[PressureSchedule | None, PressureSchedule | None, Any]:
     """Baseline ramp, optimal schedule and the OCP result for a scenario and gear.
 
-    The ramp is the best linear ramp of :mod:`dmu_control.baselines`; the
-    optimal schedule comes from :func:`dmu_control.design.ocp.optimize_schedule`.
+    The ramp is the best linear ramp of :mod:`dmu_control.baselines` (None when no ramp of its grid
+    meets the limits); the optimal schedule comes from :func:`dmu_control.design.ocp.optimize_schedule`.
     All three are None for a start-up from rest (:func:`launches_from_running_engine`): the comparison
     then runs the scenario's own ``[pressure]`` schedule.
     """
@@ -77,7 +78,11 @@ def comparison_schedules(sc: Scenario, gear: int, *, optimal: bool = True, N: in
     if not launches_from_running_engine(sc):  # the paper's start-up from rest: its own [pressure] schedule
         return None, None, None
     log("searching the best linear ramp")
-    ramp = baselines.best_ramp(sc, gear).schedule
+    try:
+        ramp: PressureSchedule | None = baselines.best_ramp(sc, gear).schedule
+    except InfeasibleDesign as exc:  # the baseline case is then the scenario's own [pressure] schedule
+        ramp = None
+        log(f"no linear ramp baseline ({exc}); the scenario's [pressure] schedule stands in for it")
     if not optimal:
         return ramp, None, None
     log("solving the optimal-control problem")
