@@ -33,17 +33,21 @@ from dmu_control.studies.robustness import apply_sample, draw_samples
 DRIVES = (("railcar_laden", "lamellar"), ("railcar_laden", "flexible"), ("railcar_dhmu", "converter"))
 
 
+#: Mode visits shorter than this (s) count as none: a brake found stuck and released at one instant, by a
+#: rounding-level knife edge (measured: 7e-17 s in one run, 0 s in the other).
+VISIT_S = 1e-9
+
+
 def _collapse(events: list[Any]) -> list[Any]:
-    """The events without mode visits of zero length: at each instant an element's last mode counts, and
-    not even that when it is the mode the element had before (a brake found stuck and released at the
-    same instant, by a rounding-level knife edge, changes nothing in the motion)."""
+    """The events without mode visits shorter than :data:`VISIT_S`: of an element's events within that time
+    the last counts, and not even that when it is the mode the element had before."""
     out: list[Any] = []
     mode: dict[str, str] = {}
     i = 0
     while i < len(events):
         j = i
         last: dict[str, Any] = {}
-        while j < len(events) and events[j].t == events[i].t:  # time-ordered: one instant is contiguous
+        while j < len(events) and events[j].t - events[i].t <= VISIT_S:  # time-ordered
             last[events[j].element] = events[j]
             j += 1
         for el, e in last.items():
@@ -55,8 +59,11 @@ def _collapse(events: list[Any]) -> list[Any]:
 
 
 def compare(first: Any, second: Any) -> tuple[float, float, bool]:
-    """Worst relative speed difference (on the common grid), worst event-time difference, same events."""
-    e1, e2 = _collapse(first.events), _collapse(second.events)
+    """Worst relative speed difference (on the common grid), worst event-time difference, same events
+    (as recorded, or once visits shorter than :data:`VISIT_S` are dropped from both)."""
+    e1, e2 = first.events, second.events
+    if [(e.element, e.mode) for e in e1] != [(e.element, e.mode) for e in e2]:
+        e1, e2 = _collapse(e1), _collapse(e2)
     same = [(e.element, e.mode) for e in e1] == [(e.element, e.mode) for e in e2]
     dt = max((abs(a.t - b.t) for a, b in zip(e1, e2)), default=0.0)
     t1, t2 = np.round(first.t, 9), np.round(second.t, 9)
