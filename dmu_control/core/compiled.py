@@ -116,7 +116,7 @@ def compile_functions(Fs: list[ca.Function], name: str, build: bool = True) -> l
     key = _key(src)
     if key in _loaded:
         return _loaded[key]
-    lib = compile_source(src, name, build=build)
+    lib = compile_source(src, name, build=build, key=key)
     if lib is None:
         return None
     try:
@@ -137,7 +137,7 @@ def _key(src: str) -> str:
                                      " ".join(cc), " ".join(CFLAGS)]).encode()).hexdigest()[:24]
 
 
-def compile_source(src: str, name: str, build: bool = True) -> Path | None:
+def compile_source(src: str, name: str, build: bool = True, key: str | None = None) -> Path | None:
     """The shared library of the C source ``src`` (compiled once per machine, cached), or ``None``.
 
     Parameters
@@ -148,6 +148,8 @@ def compile_source(src: str, name: str, build: bool = True) -> Path | None:
         Base name of the library.
     build : bool
         False: only a library this machine has already compiled is returned.
+    key : str, optional
+        The source's cache key if the caller has it already (:func:`_key`).
 
     Returns
     -------
@@ -160,7 +162,7 @@ def compile_source(src: str, name: str, build: bool = True) -> Path | None:
     cc = _compiler()
     if cc is None:
         return None
-    key = _key(src)
+    key = key or _key(src)
     if key in _failed:
         return None
     lib = cache_dir() / f"{name}_{key}.so"
@@ -229,7 +231,7 @@ class SampleLoop:
                 continue
             if c.dtype != np.float64 or (c.shape[0] > 1 and c.strides[0] != 8):
                 c = np.asfortranarray(c, dtype=np.float64)
-            keep.append(c)
+            keep.append(c)  # a converted copy must outlive the call
             self._ptrs[i], self._lds[i] = c.ctypes.data, (c.strides[1] // 8 if n > 1 else c.shape[0])
         out = np.empty((self.n_out, n), order="F")
         if self._fn(self._ptrs, self._lds, out.ctypes.data, self.n_out, n):

@@ -42,7 +42,6 @@ import numpy as np
 from dmu_control.core.compiled import compiled_symbol
 
 OK, STIFF, TOO_SMALL, TOO_MUCH_WORK = 0, 1, 2, 3
-STATUS = {OK: "ok", STIFF: "stiff", TOO_SMALL: "step size too small", TOO_MUCH_WORK: "too many steps"}
 
 SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0
 ERROR_EXPONENT = -1.0 / 8.0  # -1 / (order of the error estimator + 1)

@@ -25,7 +25,7 @@ import casadi as ca
 import numpy as np
 
 from dmu_control.core.compiled import SampleLoop, compile_functions, compile_loop
-from dmu_control.model.chain import CASADI, STUCK
+from dmu_control.model.chain import CASADI, FORWARD, STUCK
 
 if TYPE_CHECKING:
     from dmu_control.sim.simulate import Simulator
@@ -217,6 +217,24 @@ class Mode:
     def events(self, T: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Event functions (rows) at the samples; a mode ends when one turns negative."""
         return self._eval(self.g, "g", T, X, U)
+
+    def holding(self, t: float, x: np.ndarray, uh: np.ndarray) -> dict[int, tuple[float, float, float]]:
+        """``j -> (lam, cap, |lam| - cap)`` of each stuck clutch ``j`` at one point, from the event rows
+        ``cap - lam``, ``cap + lam`` (:meth:`_event_functions`)."""
+        g = self.events(np.array([t]), x[:, None], uh[:, None])[:, 0]
+        out = {}
+        for j, mode in enumerate(self.modes):
+            if mode == STUCK:
+                lo, hi = float(g[2 * j]), float(g[2 * j + 1])
+                out[j] = (0.5 * (hi - lo), 0.5 * (hi + lo), -min(lo, hi))
+        return out
+
+    def slips(self, t: float, x: np.ndarray, uh: np.ndarray) -> np.ndarray:
+        """Each clutch's slip at one point, for a mode set in which all slide forward (event rows
+        ``slip``, 1)."""
+        if any(m != FORWARD for m in self.modes):
+            raise ValueError("slips() needs every clutch sliding forward")
+        return self.events(np.array([t]), x[:, None], uh[:, None])[0::2, 0]
 
     def g_and_rate(self, t: float, x: np.ndarray, uh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Event functions and their time derivatives at one point."""

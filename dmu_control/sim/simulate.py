@@ -315,18 +315,13 @@ class Simulator:
     def _holding(self, t: float, x: np.ndarray, modes: Sequence[int]) -> dict[int, tuple[float, float, float]]:
         """``j -> (lam, cap, |lam| - cap)`` for each stuck clutch ``j`` of ``modes`` at ``(t, x)``.
 
-        From the mode set's compiled event functions (rows ``cap -+ lam``, :class:`Mode`) once that set
-        is built -- about 40 times cheaper -- else from the chain evaluated numerically.
+        From the mode set's compiled event functions (:meth:`Mode.holding`) once that set is built --
+        about 40 times cheaper -- else from the chain evaluated numerically.
         """
         m = self._modes.get(tuple(int(v) for v in modes))
-        out: dict[int, tuple[float, float, float]] = {}
         if m is not None:
-            g = m.events(np.array([self._tm(t)]), x[:, None], self._uh[:, None])[:, 0]
-            for j, mode in enumerate(modes):
-                if mode == STUCK:
-                    lo, hi = float(g[2 * j]), float(g[2 * j + 1])  # cap - lam, cap + lam
-                    out[j] = (0.5 * (hi - lo), 0.5 * (hi + lo), -min(lo, hi))
-            return out
+            return m.holding(self._tm(t), x, self._uh)
+        out: dict[int, tuple[float, float, float]] = {}
         ev = self._eval_num(t, x, modes)
         for j, c in enumerate(self.chain.clutches):
             if modes[j] == STUCK:
@@ -352,8 +347,8 @@ class Simulator:
         """Modes at ``(t, x)``: sliding by the sign of the slip, else stuck if the capacity holds."""
         forward = (FORWARD,) * len(self.chain.clutches)
         m = self._modes.get(forward)
-        if m is not None:  # its event rows are (slip, 1) per clutch
-            slips = m.events(np.array([self._tm(t)]), x[:, None], self._uh[:, None])[0::2, 0]
+        if m is not None:
+            slips = m.slips(self._tm(t), x, self._uh)
         else:
             ev = self._eval_num(t, x, list(forward))
             slips = np.array([float(ev["slip"][c.name]) for c in self.chain.clutches])
