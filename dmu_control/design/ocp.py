@@ -170,7 +170,11 @@ class PressureOCP:
         self.objective = objective
         self._check_lockup_bound()
         self.problem: EngagementProblem = engagement_problem(self.drive, self.limits, objective)
-        tr = self.transcription = Transcription(self.problem, self.N, self.N2, self.d)
+        # IPOPT gets the durations lifted (one copy per slip interval): no dense KKT column, whose minimum-degree
+        # ordering cost MUMPS's analysis 33 ms of every call at N = 200 and 100 ms at N = 400 (6 and 8 ms
+        # lifted); fatrop's stage order copies them from stage to stage itself
+        tr = self.transcription = Transcription(self.problem, self.N, self.N2, self.d,
+                                                lifted=self.solver_name == "ipopt")
         self.layout: DecisionLayout = tr.layout
         self.stage_nlp = StageNLP(self.layout.n, N_PARAMS, [s.stage for s in tr.stages], compiled=compiled)
         self.ordering: StageOrder | None = None
@@ -401,7 +405,12 @@ class PressureOCP:
         d = self.unpack(w)
         i = self.problem.coords.i_cmd
         t = np.concatenate([d["t1"], d["T"] + self.transcription.h2 * np.arange(1, self.N2 + 1)])
-        Z = np.column_stack([d["Z1"], d["Z2"]])
+        Z1 = np.array(d["Z1"])
+        for j, cmd in enumerate(self.problem.commands):
+            # the node commands are bounds of the NLP, which IPOPT meets to its bound relaxation (1e-8 of the
+            # bound: 1e-3 Pa at 1 bar); the command sent is the one within its range
+            Z1[i + j] = np.clip(Z1[i + j], cmd.lower, cmd.upper)
+        Z = np.column_stack([Z1, d["Z2"]])
         w_set = Z[i + 1] if len(self.problem.commands) > 1 else None
         return as_exported(_synchronised(self.limits.with_approach(self.limits.continued(t, Z[i], w_set)),
                                          self.limits.dead_time))

@@ -137,6 +137,8 @@ class DecisionLayout:
     ``U``   (nu, N)       command rates per slip interval / rate limit
     ``C2``  (nz*d, N2)    settle-interval collocation states
     ``E``   (1, N + 1)    slip energy at the slip-phase nodes / :data:`E_SC`
+    ``TK``  (1, N)        lifted layout only: each slip interval's copy of its
+                          sub-phase duration (equal by constraint), s
     ======  ============  =====================================================
 
     Radau's last collocation point is the interval's end, so the nodes after
@@ -146,10 +148,13 @@ class DecisionLayout:
     :attr:`ubx` are the bounds, set by the transcription.
     """
 
-    def __init__(self, nz: int, nu: int, d: int, n_sub: int, N: int, N2: int) -> None:
+    def __init__(self, nz: int, nu: int, d: int, n_sub: int, N: int, N2: int, lifted: bool = False) -> None:
         self.nz, self.nu, self.d, self.n_sub, self.N, self.N2 = nz, nu, d, n_sub, N, N2
+        self.lifted = lifted
         shapes = [("T", n_sub, 1), ("Z0", nz, 1), ("C1", nz * d, N), ("U", nu, N), ("C2", nz * d, N2),
                   ("E", 1, N + 1)]
+        if lifted:
+            shapes.append(("TK", 1, N))
         self.blocks: dict[str, tuple[int, int, int]] = {}
         off = 0
         for name, r, c in shapes:
@@ -200,6 +205,10 @@ class DecisionLayout:
 
     def durations(self) -> np.ndarray:
         return self.index("T", np.arange(self.n_sub), 0)
+
+    def duration_copy(self, k: int) -> int:
+        """Index of slip interval ``k``'s copy of its sub-phase duration (lifted layout only)."""
+        return int(self.index("TK", 0, k))
 
     def energy(self, k: int) -> int:
         """Index of the slip energy at slip-phase node ``k``."""
@@ -287,9 +296,12 @@ class Transcription:
         Settle-window intervals.
     d : int
         Collocation degree.
+    lifted : bool
+        Give every slip interval a copy of its sub-phase duration (block ``TK``), chained by equality rows
+        (the stage ``copy``), instead of the duration itself: the same NLP with no dense column.
     """
 
-    def __init__(self, problem: EngagementProblem, N: int, N2: int, d: int) -> None:
+    def __init__(self, problem: EngagementProblem, N: int, N2: int, d: int, lifted: bool = False) -> None:
         self.problem, self.N, self.N2, self.d = problem, N, N2, d
         co = problem.coords
         self.nz, self.nu = co.nz, co.nu
@@ -306,7 +318,7 @@ class Transcription:
         self.h2 = problem.limits.settle_time / N2
         self.rates = np.array([c.rate for c in problem.commands])
         self.settle_rates = np.array([c.settle_rate for c in problem.commands])
-        self.layout = DecisionLayout(self.nz, self.nu, d, len(slip), N, N2)
+        self.layout = DecisionLayout(self.nz, self.nu, d, len(slip), N, N2, lifted)
         self._slip_rows()
         self.stages = self._stages()
         self.lbg = np.concatenate([s.lbg.ravel(order="F") for s in self.stages])
@@ -363,7 +375,7 @@ class Transcription:
         vi = np.vstack([np.column_stack([L.node(int(k)) for k in ks]),
                         np.column_stack([L.colloc(int(k)) for k in ks]),
                         np.column_stack([L.rate(int(k)) for k in ks]),
-                        np.full((1, n_i), L.durations()[i]),
+                        [[L.duration_copy(int(k)) for k in ks]] if L.lifted else np.full((1, n_i), L.durations()[i]),
                         [[L.energy(int(k)) for k in ks]], [[L.energy(int(k) + 1) for k in ks]]])
         f = self.problem.objective.cost(p, jerk=q[1], reg=REG * h * ca.sumsqr(Us))
         # the energy row is x_{k+1} - F(x_k, u_k) with a unit coefficient: fatrop's gap form as it stands
@@ -414,12 +426,27 @@ class Transcription:
         vi = np.concatenate([L.durations(), [L.energy(self.N)]])[:, None]
         return self._stage("global", v, c, p, exprs, f, vi, np.zeros((0, 1)), (lo, hi, tg), [0])
 
+    def _copy_stage(self, p: Any) -> StageRows:
+        """The lifted durations: each slip interval's copy equals the previous interval's (the sub-phase's
+        duration itself for its first interval), so that no KKT column is dense."""
+        L, N = self.layout, self.N
+        v, c = ca.SX.sym("v", 2), ca.SX.sym("c", 0)
+        prev, k0 = [], 0
+        for i, n_i in enumerate(self.n_ph):
+            prev += [int(L.durations()[i])] + [L.duration_copy(k) for k in range(k0, k0 + n_i - 1)]
+            k0 += n_i
+        vi = np.array([[L.duration_copy(k) for k in range(N)], prev])
+        return self._stage("copy", v, c, p, [v[0] - v[1]], 0.0 * v[0], vi, np.zeros((0, N)),
+                           (np.zeros((1, N)), np.zeros((1, N)), [["dynamics"] * N]), np.arange(N))
+
     def _stages(self) -> list[StageRows]:
         p = ca.SX.sym("p", N_PARAMS)
         out, k0 = [], 0
         for i, n_i in enumerate(self.n_ph):
             out.append(self._slip_stage(i, k0, p))
             k0 += n_i
+        if self.layout.lifted:
+            out.append(self._copy_stage(p))
         return [*out, self._lockup_stage(p), self._settle_stage(p), self._global_stage(p)]
 
     # -- bounds -------------------------------------------------------------------
@@ -580,6 +607,9 @@ class Transcription:
             for q, tj in enumerate(tau):
                 C2[q * nz + i + j] = path(t2[:-1] - T + tj * self.h2) / co.scale[i + j]
         E = np.interp(t1, t, res.energy[dissipation_key(prob.drive)][keep])[None, :] / E_SC
-        w = L.pack({"T": Tph[:, None], "Z0": Z1[:, :1], "C1": C1, "U": U, "C2": C2, "E": E})
+        parts = {"T": Tph[:, None], "Z0": Z1[:, :1], "C1": C1, "U": U, "C2": C2, "E": E}
+        if L.lifted:
+            parts["TK"] = (Tph @ (self.A > 0))[None, :]
+        w = L.pack(parts)
         return np.clip(w, L.lbx, L.ubx)
 

@@ -132,3 +132,57 @@ def test_stage_order_gaps_and_path_rows(fat):
     f_block = float(fat.stage_nlp.grad_f(w, [1.0, 0.01, 0.0])[0])
     f_stage = float(ca.Function("f", [od.nlp["x"], od.nlp["p"]], [od.nlp["f"]])(od.from_block(w), [1.0, 0.01, 0.0]))
     assert f_stage == pytest.approx(f_block, rel=1e-12)
+
+
+def test_lifted_durations_are_the_same_nlp_without_a_dense_column():
+    """IPOPT's layout gives each slip interval a copy of its sub-phase duration: the same constraints and cost at
+    a point (plus the copies' zero rows), no dense Jacobian column, and the same optimum as the durations
+    themselves."""
+    from dmu_control.design.problem import N_PARAMS, Weights
+    from dmu_control.design.solvers import SolverSet
+    from dmu_control.design.stages import StageNLP
+    from dmu_control.design.transcription import Transcription
+
+    P = PressureOCP(load(resolve("railcar_laden")), N=24)
+    tr = P.transcription
+    assert P.layout.lifted and P.layout.get(P.initial_guess(), "TK").shape == (1, 24)
+    flat = Transcription(P.problem, P.N, P.N2, P.d, lifted=False)
+    nlp_flat = StageNLP(flat.layout.n, N_PARAMS, [s.stage for s in flat.stages], compiled=False)
+    w_lift = P.initial_guess()
+    w_flat = flat.guess_from_simulation(*_guess_simulation(P))
+    keep = np.setdiff1d(np.arange(P.layout.n), P.layout.index("TK", 0, np.arange(P.N)))
+    np.testing.assert_array_equal(w_lift[keep], w_flat)
+    # every slip interval's copy is its sub-phase's duration
+    T = P.layout.get(w_lift, "T")[:, 0]
+    np.testing.assert_array_equal(P.layout.get(w_lift, "TK")[0], T @ (tr.A > 0))
+    p = Weights().vector()
+    g_lift = np.array(P.stage_nlp.jac_g(w_lift, p)[0]).ravel()
+    g_flat = np.array(nlp_flat.jac_g(w_flat, p)[0]).ravel()
+    np.testing.assert_allclose(np.sort(g_lift), np.sort(np.concatenate([g_flat, np.zeros(P.N)])), rtol=1e-13,
+                               atol=1e-13)
+    # the dense columns: each duration's in every row of its sub-phase; lifted, a copy is in the rows of its
+    # interval (and two copy rows) only
+    counts = [np.diff(np.array(nlp.jac_g.sparsity_out(1).colind())).max() for nlp in (nlp_flat, P.stage_nlp)]
+    rows_per_interval = P.transcription.stages[0].stage.fun.size1_out(0)
+    assert counts[0] > 10 * rows_per_interval and counts[1] <= rows_per_interval + 2, counts
+    # the same optimum: the lifted optimum (without its copies and their rows) is one of the flat NLP, which
+    # IPOPT started from it primal and dual confirms at once
+    sol = P.solve(Weights())
+    assert sol.success
+    n_slip_rows = sum(s.stage.fun.size1_out(0) * s.stage.n for s in tr.stages[:len(tr.n_ph)])
+    rows = np.r_[0:n_slip_rows, n_slip_rows + P.N:len(sol.lam_g)]
+    solver = SolverSet("ipopt", nlp_flat.nlp, P.N, {"expand": False, **nlp_flat.options}, {}, {})
+    r, st, _dt = solver.call("warm", {"x0": sol.w[keep], "lam_x0": sol.lam_x[keep], "lam_g0": sol.lam_g[rows],
+                                      "p": p, "lbx": flat.layout.lbx, "ubx": flat.layout.ubx, "lbg": flat.lbg,
+                                      "ubg": flat.ubg})
+    assert st["success"] and st["iter_count"] <= 2, st["iter_count"]
+    # (to the tolerances of both solves: tol 1e-8, the warm start's barrier 1e-9 and bound push 1e-8)
+    assert float(r["f"][0]) == pytest.approx(sol.f, rel=1e-7)
+    np.testing.assert_allclose(r["x"], sol.w[keep], atol=1e-5)  # (scaled: rates at their limit moved by the push)
+
+
+def _guess_simulation(P):
+    from dmu_control.design.baselines import guess_ramp
+
+    _sched, res, t_lock = guess_ramp(P.drive, P.limits)
+    return res, t_lock
