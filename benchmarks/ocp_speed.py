@@ -21,9 +21,17 @@ Rows are printed for the pressure-only problem (``coordinate_engine = false``)
 and for the coordinated one (the engine-speed request optimised too), with the
 coordinated/pressure-only ratios (target <= 2x).
 
+A second line per N gives the solver's time per cold iteration and the time of
+a re-solve of the unchanged problem from its own optimum (primal and dual): the
+cost of one solver call that moves nothing -- for IPOPT through CasADi the
+KKT system's symbolic analysis (MUMPS, once per call) and one factorisation --
+which bounds every warm re-solve from below.
+
 ``--json`` prints ``{"rows": [{"N", "build_s", "cold_solve_s", "iterations",
-"warm_solve_s", "cost"}], "coordinated_rows": [the same], "scipy_baseline":
-{"solve_s", "cost"}}`` (``rows``: the pressure-only problem).
+"warm_solve_s", "cost", "guess_s", "solver_s", "warm_iterations",
+"floor_solve_s", "floor_iterations"}], "coordinated_rows": [the same],
+"scipy_baseline": {"solve_s", "cost"}}`` (``rows``: the pressure-only problem;
+``guess_s`` and ``solver_s`` are the parts of ``cold_solve_s``).
 """
 
 from __future__ import annotations
@@ -66,8 +74,14 @@ def _rows(sc: Any, a: argparse.Namespace, opts: dict[str, Any], label: str) -> l
         cold = P.solve(w)  # the default cold start from the simulated-ramp guess
         P2 = O.PressureOCP(heavier, N=N, solver=a.solver, solver_options=opts, compiled=True)
         warm = P2.solve(w, cold.w, cold.lam_x, cold.lam_g)
+        # the unchanged problem re-solved from its own optimum (primal and dual): what one call of the
+        # solver costs before any iteration that moves the point -- the floor under every warm re-solve
+        floor = P.solve(w, cold.w, cold.lam_x, cold.lam_g)
         rows.append({"N": N, "build_s": build, "cold_solve_s": cold.solve_time_s, "iterations": cold.iterations,
-                     "warm_solve_s": warm.solve_time_s, "cost": cold.f})
+                     "warm_solve_s": warm.solve_time_s, "cost": cold.f,
+                     "guess_s": cold.guess_time_s, "solver_s": cold.t_wall_solver_s,
+                     "warm_iterations": warm.iterations, "floor_solve_s": floor.solve_time_s,
+                     "floor_iterations": floor.iterations})
         if not a.json:
             r = rows[-1]
             print(f"{label:13s} N={N:4d}  vars={P.layout.n:6d}  build {r['build_s']:7.3f} s  "
@@ -75,6 +89,9 @@ def _rows(sc: Any, a: argparse.Namespace, opts: dict[str, Any], label: str) -> l
                   f"cold {r['cold_solve_s']:7.3f} s ({r['iterations']:3d} it, {cold.status})  "
                   f"warm(+5 % mass) {r['warm_solve_s']:7.3f} s ({warm.iterations} it, {warm.status})  "
                   f"cost {r['cost']:.6f}", flush=True)
+            print(f"{'':13s}         solver {1e3 * r['solver_s'] / max(r['iterations'], 1):5.1f} ms/it (cold)  "
+                  f"re-solve from its own optimum {1e3 * r['floor_solve_s']:6.1f} ms ({r['floor_iterations']} it: "
+                  f"the solver's cost per call)", flush=True)
     return rows
 
 
