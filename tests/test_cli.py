@@ -143,6 +143,16 @@ def test_validate_ok_and_json(capsys):
     assert d["engine"]["idle_speed"] == pytest.approx(700 * RPM)
 
 
+def test_validate_loads_the_comparison_counterpart(tmp_path, capsys):
+    """A counterpart that compare and the report would refuse fails validate too: one line, exit 2."""
+    f = tmp_path / "laden.toml"
+    text = resolve("railcar_laden").read_text()
+    f.write_text(text.replace('converter = "railcar_dhmu"', 'converter = "railcar_dhmx"'))
+    assert main(["validate", str(f)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "comparison.converter" in err[0] and "railcar_dhmx" in err[0]
+
+
 def test_python_dash_m_help():
     r = subprocess.run([sys.executable, "-m", "dmu_control", "--help"], capture_output=True, text=True, timeout=120,
                        check=False)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+from pathlib import Path
 
 import pytest
 from conftest import SHIPPED, raw_toml, shipped
@@ -185,6 +186,8 @@ def test_missing_key_and_section():
     ("vehicle", "hill_hold_margin", 0.8, "at least 1"),
     ("vehicle", "hill_hold", "yes", "true or false"),
     ("vehicle", "hill_hold_release_time", "0 s", "positive"),
+    ("vehicle", "mass", "48 ton", "ambiguous"),  # pint's ton is the US short ton: not read silently
+    ("vehicle", "mass", "48 short_ton", "ambiguous"),
 ])
 def test_bad_values_name_key_and_reason(section, key, value, reason):
     e = _err(_mutated(lambda d: d[section].__setitem__(key, value)))
@@ -214,9 +217,35 @@ def test_bad_values_name_key_and_reason(section, key, value, reason):
     (lambda d: d["simulation"].__setitem__("t_end", "1e4 s"), "simulation.t_end"),
     (lambda d: d["pressure"].update(t=[f"{i} ms" for i in range(100_001)], p=["1 bar"] * 100_001), "pressure.t"),
     (lambda d: d["engine"].update(full_load_speed=["1 rpm"] * 10_001), "engine.full_load_speed"),
+    (lambda d: d["engine"].update(full_load_speed=[], full_load_torque=[]), "engine.full_load_speed"),
+    (lambda d: d["vehicle"].__setitem__("adhesion_mass", "100 t"), "vehicle.adhesion_mass"),  # above the mass
+    (lambda d: d["clutch"].__setitem__("friction_coefficient", 5), "clutch.friction_coefficient"),
+    (lambda d: d["clutch"].__setitem__("max_plate_temperature", "300 K"), "clutch.max_plate_temperature"),
 ])
 def test_cross_checks_name_the_key(edit, key):
     assert _err(_mutated(edit)).key == key
+
+
+def test_tonnes_and_metric_units_still_read():
+    d = _mutated(lambda d: d["vehicle"].__setitem__("mass", "48 tonne"))
+    assert from_dict(d, "scen.toml").vehicle.mass == pytest.approx(48000.0)
+    d = _mutated(lambda d: d["vehicle"].__setitem__("mass", "48 t"))
+    assert from_dict(d, "scen.toml").vehicle.mass == pytest.approx(48000.0)
+
+
+def test_a_counterpart_or_sweep_base_beside_the_file_comes_before_the_shipped_one(tmp_path):
+    """Edited copies of railcar_laden and railcar_dhmu in one folder: the names they give each other are the
+    copies, not the shipped files."""
+    from dmu_control.config.counterpart import load_counterpart
+    from dmu_control.studies.sweep_file import load_sweep
+
+    for name in ("railcar_laden", "railcar_dhmu"):
+        (tmp_path / f"{name}.toml").write_text(resolve(name).read_text(encoding="utf-8"), encoding="utf-8")
+    other = load_counterpart(load(tmp_path / "railcar_laden.toml"))
+    assert other is not None and Path(other.source) == tmp_path / "railcar_dhmu.toml"
+    (tmp_path / "s.toml").write_text('[sweep]\nname = "s"\nscenario = "railcar_laden"\nkinds = ["simulation"]\n'
+                                     '[sweep.parameters]\n"vehicle.mass" = ["40 t", "48 t"]\n', encoding="utf-8")
+    assert Path(load_sweep(tmp_path / "s.toml").base_source) == tmp_path / "railcar_laden.toml"
 
 
 def test_size_limits_are_the_documented_ones():

@@ -55,6 +55,9 @@ def run(args: argparse.Namespace) -> int:
     if _is_sweep(path):
         return _validate_sweep(path, args.json)
     sc = load_scenario(args)
+    from dmu_control.config.counterpart import load_counterpart
+
+    load_counterpart(sc)  # a [comparison] counterpart that compare and the report would refuse fails here too
     if args.json:
         print(json_text(sc.to_dict()), end="")
     else:

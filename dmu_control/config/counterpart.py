@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from dmu_control.config.scenario import SCENARIO_DIR, Scenario, load
+from dmu_control.config.scenario import Scenario, load, resolve_reference
 from dmu_control.core.errors import ScenarioError
 
 #: What makes two scenarios the same car: the parameters the launch devices must not differ in (the
@@ -47,15 +47,13 @@ def demand_speed(sc: Scenario) -> float:
 
 
 def _resolve(sc: Scenario, key: str, ref: str) -> Path:
-    """A shipped scenario name, else a path relative to the naming file."""
-    p = Path(ref)
-    if p.suffix != ".toml" and p.parent == Path(".") and (SCENARIO_DIR / f"{ref}.toml").is_file():
-        return SCENARIO_DIR / f"{ref}.toml"
-    rel = Path(sc.source).parent / p
-    if rel.is_file():
-        return rel
-    raise ScenarioError(sc.source, key, f"no scenario {ref!r}: neither a shipped scenario nor a file relative "
-                        "to this one")
+    """``NAME.toml`` beside the naming file, else a shipped name, else a path relative to the naming file
+    (:func:`~dmu_control.config.scenario.resolve_reference`)."""
+    found = resolve_reference(ref, Path(sc.source).parent)
+    if found is None:
+        raise ScenarioError(sc.source, key, f"no scenario {ref!r}: neither a file beside this one, a shipped "
+                            "scenario nor a path relative to this one")
+    return found
 
 
 def _value(sc: Scenario, key: str) -> Any:

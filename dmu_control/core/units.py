@@ -75,6 +75,14 @@ def _shown(si: str) -> str:
 _ANGLE = "radian"
 _CYCLE_SUFFIX = "hertz"
 
+#: Units whose everyday meaning differs from pint's: refused rather than read silently one way (pint's
+#: canonical name -> why, and what to write).
+_AMBIGUOUS = {
+    "ton": "'ton' is ambiguous (pint reads it as the US short ton, 907.2 kg): write t or tonne for 1000 kg, "
+           "long_ton for 1016 kg, or lb",
+    "horsepower": "'hp' is ambiguous (745.7 W mechanical, 735.5 W metric): write kW, or metric_horsepower",
+}
+
 _OFFSET_HINT = ("an absolute temperature (degC and degF have an offset); a temperature difference "
                 "takes K or delta_degC")
 
@@ -280,6 +288,9 @@ def _units_factor(units: Any, kind: str) -> float:
     import pint
 
     si = SI_UNITS[kind]
+    for name in dict(units._units):
+        if name in _AMBIGUOUS:
+            raise _Bad("{v}: " + _AMBIGUOUS[name])
     one = _registry().Quantity(1.0, units)
     if not one._is_multiplicative:
         example = " (e.g. \"40 K\" or \"40 delta_degC\")" if kind == "temperature_diff" else ""

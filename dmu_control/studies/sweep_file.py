@@ -164,13 +164,14 @@ def _name(src: str, name: Any) -> str:
 
 
 def _base_scenario(src: str, base_dir: Path, name: Any) -> tuple[Path, dict[str, Any]]:
-    """Path and raw TOML of the base scenario (a path relative to the sweep file, or a shipped name)."""
-    from dmu_control.config.scenario import load, resolve
+    """Path and raw TOML of the base scenario (``NAME.toml`` beside the sweep file, a shipped name, or a path
+    relative to the sweep file)."""
+    from dmu_control.config.scenario import load, resolve, resolve_reference
 
     if not isinstance(name, str) or not name.strip():
         raise InputError(src, "sweep.scenario", f"must be a scenario file or a shipped name, got {name!r}"[:240])
-    cand = base_dir / name
-    base_path = cand if cand.suffix == ".toml" and cand.is_file() else Path(resolve(name))
+    found = resolve_reference(name, base_dir)
+    base_path = found if found is not None else Path(resolve(name))
     if not base_path.is_file():
         from dmu_control.config.scenario import shipped_hint
 
