@@ -170,3 +170,30 @@ def test_filtered_jerk_is_the_derivative_of_the_moving_average():
     ring = ramp + A * np.sin(2 * np.pi * 19.0 * t)
     assert np.max(np.abs(filtered_jerk(t, ring, 1.0))) <= 0.4 + 2 * A / 1.0 + 1e-9
     assert np.max(np.abs(np.gradient(ring, t))) > 2 * np.pi * 19 * A * 0.99
+
+
+def test_a_clutch_that_breaks_away_after_lock_up_has_a_reslip_time_and_an_infeasible_verdict():
+    """A clutch of too little capacity locks up, then the governor's rising request pulls more torque than it
+    holds: ``reslip_time_s`` is its break-away, and the verdict says the case is infeasible."""
+    import dataclasses
+
+    from dmu_control import Simulator, build_drive
+    from dmu_control.core.units import BAR
+    from dmu_control.model.schedule import PressureSchedule
+    from dmu_control.sim.metrics import compute_metrics
+    from dmu_control.studies.compare import verdict
+
+    sc = shipped("railcar_laden")
+    sc = dataclasses.replace(sc, clutch=dataclasses.replace(sc.clutch, friction_coefficient=0.03))
+    s = PressureSchedule((0.0, 4.0, 7.0, 7.5), (1.2 * BAR, 16 * BAR, 16 * BAR, 16 * BAR),
+                         (900 * RPM, 900 * RPM, 900 * RPM, 1800 * RPM))
+    res = Simulator(build_drive(sc, "lamellar", 1, schedule=s)).run(9.0)
+    m = compute_metrics(res)
+    modes = [(e.element, e.mode) for e in res.events if e.element == "clutch"]
+    assert modes[:2] == [("clutch", "stuck"), ("clutch", "forward")]
+    assert m["lockup_time_s"] is not None and m["reslip_time_s"] > m["lockup_time_s"]
+    v = verdict(m, sc, lockup_expected=True)
+    assert not v["feasible"] and any("slips again" in r for r in v["reasons"])
+    # the clutch that holds: no re-slip
+    m0 = compute_metrics(Simulator(build_drive(shipped("railcar_laden"), "lamellar", 1, schedule=s)).run(9.0))
+    assert m0["lockup_time_s"] is not None and m0["reslip_time_s"] is None

@@ -71,3 +71,8 @@ class InfeasibleDesign(DmuError):
     """A design problem without a solution under the stated limits."""
 
     exit_code = EXIT_INFEASIBLE
+
+
+class UndersizedClutch(InfeasibleDesign):
+    """A clutch whose static capacity at its maximum pressure is below the torque it must hold after lock-up:
+    no schedule, gear or engagement time helps (the message carries its own verified remedies)."""

@@ -26,6 +26,7 @@ equations (:meth:`dmu_control.model.chain.Chain.evaluate`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -35,7 +36,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from dmu_control.config.scenario import Clutch, Optimization, Scenario
-from dmu_control.core.errors import InfeasibleDesign, ModelError
+from dmu_control.core.errors import InfeasibleDesign, ModelError, UndersizedClutch
 from dmu_control.core.units import BAR
 from dmu_control.model.chain import FORWARD, NUMPY
 from dmu_control.model.powertrain import Drive, build_drive, rest_state
@@ -155,22 +156,59 @@ def breakaway_pressure(drive: Drive) -> float:
     return float(brentq(acc, cl.kiss_pressure, cl.max_pressure, xtol=1e-6, rtol=1e-12))
 
 
+def _static_capacity(drive: Drive, p: float) -> float:
+    """Static capacity of the drive's clutch at command pressure ``p``, N m (from the chain)."""
+    return float(evaluate_at_rest(drive, p)["cap"][role(drive, "clutch")])
+
+
 def hold_pressure(drive: Drive) -> float:
     """Command held after lock-up, Pa: static capacity ``(1 + lockup_margin)``
-    times the peak full-load torque, at most ``p_max``."""
+    times the peak full-load torque, at most ``p_max``.
+
+    Raises
+    ------
+    UndersizedClutch
+        When even ``p_max`` holds less than the peak full-load torque: the
+        clutch would slip again whenever the engine pulls at full load after
+        lock-up.  The message gives the maximum pressure and the friction
+        coefficient that hold ``(1 + lockup_margin)`` times it, each checked on
+        the changed design.
+    """
     sc = drive.scenario
     cl = _clutch(sc)
-    need = (1.0 + settings(sc).lockup_margin) * max(sc.engine.full_load_torque)
-    clutch = role(drive, "clutch")
-
-    def cap(p: float) -> float:
-        return float(evaluate_at_rest(drive, p)["cap"][clutch])
-
-    c1, c2 = cap(cl.max_pressure), cap(cl.kiss_pressure)
+    peak = max(sc.engine.full_load_torque)
+    need = (1.0 + settings(sc).lockup_margin) * peak
+    c1, c2 = _static_capacity(drive, cl.max_pressure), _static_capacity(drive, cl.kiss_pressure)
+    if c1 < peak:
+        raise UndersizedClutch(_undersized(drive, c1, c2, peak, need))
     if c1 <= need:
         return cl.max_pressure
     # the static capacity is linear in the pressure above the kiss point
     return cl.kiss_pressure + (need - c2) / (c1 - c2) * (cl.max_pressure - cl.kiss_pressure)
+
+
+def _undersized(drive: Drive, c1: float, c2: float, peak: float, need: float) -> str:
+    """The one line of an undersized clutch: its capacity, the peak torque, and the ``clutch.max_pressure``
+    and ``clutch.friction_coefficient`` that hold ``need`` (each verified on the changed design: the capacity
+    is linear in the pressure above the kiss point and in the friction coefficient, to rounding)."""
+    sc = drive.scenario
+    cl = _clutch(sc)
+    fixes = []
+    p_need = cl.kiss_pressure + (need - c2) / (c1 - c2) * (cl.max_pressure - cl.kiss_pressure) if c1 > c2 else None
+    f_need = cl.friction_coefficient * need / c1 if c1 > 0 else None
+    for key, value, text in ((("max_pressure", p_need, f"clutch.max_pressure >= {(p_need or 0.0) / BAR:.1f} bar")),
+                             ("friction_coefficient", f_need, f"clutch.friction_coefficient >= {f_need or 0.0:.3f}")):
+        if value is None:
+            continue
+        sc2 = dataclasses.replace(sc, clutch=dataclasses.replace(cl, **{key: value * (1 + 1e-9)}))
+        d2 = build_drive(sc2, drive.variant, drive.gear)
+        if _static_capacity(d2, sc2.clutch.max_pressure) >= need:
+            fixes.append(text)
+    remedy = " or ".join(fixes) if fixes else "a larger clutch (more plates or a larger radius)"
+    return (f"{sc.name}: the clutch's static capacity at p_max = {cl.max_pressure / BAR:g} bar is {c1:.0f} N m, "
+            f"below the engine's peak full-load torque of {peak:.0f} N m: it would slip again after lock-up "
+            f"whenever the engine pulls at full load; holding (1 + optimization.lockup_margin) x {peak:.0f} = "
+            f"{need:.0f} N m needs {remedy}")
 
 
 def clutch_gain(drive: Drive, p0: float) -> float:

@@ -35,10 +35,11 @@ import numpy as np
 
 from dmu_control.config.scenario import Scenario
 from dmu_control.core import limits
-from dmu_control.core.errors import InfeasibleDesign, InputError, ModelError
+from dmu_control.core.errors import InfeasibleDesign, InputError, ModelError, UndersizedClutch
 from dmu_control.core.units import BAR, RPM
-from dmu_control.design.baselines import guess_ramp, ramp_grid
+from dmu_control.design.baselines import guess_ramp
 from dmu_control.design.converter_ocp import AdviceSolvers, converter_advice, converter_guess, device_drive
+from dmu_control.design.diagnosis import diagnose
 from dmu_control.design.limits import (
     EngagementLimits,
     breakaway_pressure,
@@ -482,44 +483,6 @@ def check_replay(ocp: PressureOCP, pred: dict[str, Any], res: SimulationResult, 
             "ok": not fails}
 
 
-def _diagnose(sc: Scenario, gear: int, t_max: float) -> tuple[str | None, float | None]:
-    """One line naming the binding limit(s) of an infeasible design and what would make it feasible.
-
-    The evidence is a grid of linear ramps simulated with ``t_max`` relaxed
-    (4x): the fastest ramp that keeps every other limit bounds the shortest
-    feasible ``t_max`` from above.  ``None`` when such a ramp locks up within
-    ``t_max`` (the design is feasible; the solver failure was numerical).  Also returns the fastest
-    admissible ramp's engagement time, s (None without one): a feasible point the advice tries first.
-    """
-    t_big = 4.0 * t_max
-    where = (f"{sc.name}, gear {gear}: cannot lock up within t_max = {t_max:g} s without stalling or exceeding "
-             "the thermal limit")
-    lower = f"; or use a lower gear (1..{gear - 1})" if gear > 1 else ""
-    try:
-        grid = ramp_grid(sc, gear, t_max=t_big)
-    except InfeasibleDesign as exc:
-        return str(exc), None
-    ok = [r for r in grid if r["feasible"]]
-    if ok:
-        T = min(r["engagement_time_s"] for r in ok)
-        if T <= t_max:
-            return None, T
-        return (f"{where}; binding: engagement time (with the stall margin and the slip-energy limit); "
-                f"a feasible t_max is {math.ceil(T * 10) / 10:g} s (the fastest admissible linear ramp locks up "
-                f"in {T:.2f} s; the optimum may need less){lower}"), T
-    counts: dict[str, int] = {}
-    for r in grid:
-        for v in r["violations"]:
-            if v != "no lock-up within t_max":
-                counts[v] = counts.get(v, 0) + 1
-    names = {"engine speed": f"engine stall margin ({min_engine_speed(sc) / RPM:.0f} rpm)",
-             "slip energy": f"slip energy / clutch temperature (limit {slip_energy_limit(sc) / _KJ:.0f} kJ)",
-             "adhesion": "adhesion", "clutch slips after lock-up": "clutch capacity after lock-up"}
-    bind = ", ".join(names.get(k, k) for k, _ in sorted(counts.items(), key=lambda kv: -kv[1])) or "engagement time"
-    return (f"{where}; binding: {bind} (no linear ramp locks up even within {t_big:g} s){lower or '; lower the load, '}"
-            f"{'' if lower else 'the stall margin or raise the clutch limits'}"), None
-
-
 def finish(ocp: PressureOCP, sol: Solution, weights: Weights, *, validate: bool = True,
            build_time_s: float | None = None, attempts: list[dict[str, Any]] | None = None) -> OptimalSchedule:
     """Replay a solution and assemble the :class:`OptimalSchedule` (raises on a failed replay)."""
@@ -782,7 +745,7 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
                               solver_options=solver_options, compiled=compiled, device=device,
                               bridge_start=bridge_start)
         except InfeasibleDesign as exc:
-            if not advise or device != "lamellar":
+            if not advise or device != "lamellar" or isinstance(exc, UndersizedClutch):
                 raise
             raise InfeasibleDesign(_verified_advice(sc, gear, N, weights, t_max, solver_options, energy_limit,
                                                     str(exc))) from None
@@ -795,7 +758,7 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
         if not advise or ocp.device != "lamellar":
             t_user = ocp.limits.t_max - (ocp.limits.schedule_shift if ocp.device == "converter" else 0.0)  # as given
             raise InfeasibleDesign(f"{sc.name}, gear {ocp.gear}: no schedule within t_max = {t_user:g} s")
-        msg, t_ramp = _diagnose(sc, ocp.gear, ocp.limits.t_max)
+        msg, t_ramp = diagnose(sc, ocp.gear, ocp.limits.t_max)
         if msg is not None:
             raise InfeasibleDesign(_verified_advice(sc, ocp.gear, N, weights, ocp.limits.t_max, solver_options,
                                                     energy_limit, msg, t_ramp))

@@ -50,7 +50,7 @@ METRIC_KEYS: tuple[str, ...] = (
     "accel_step_at_lockup_m_s2", "slip_energy_J", "max_abs_dphi_rad", "min_engine_speed_rpm",
     "energy_balance_rel_error", "passenger_peak_abs_jerk_m_s3", "passenger_peak_abs_accel_m_s2",
     "passenger_filtered_peak_abs_jerk_m_s3", "stall_time_s", "specific_energy_J_mm2",
-    "peak_specific_power_W_mm2", "converter_heat_J", "time_to_speed_s",
+    "peak_specific_power_W_mm2", "converter_heat_J", "time_to_speed_s", "reslip_time_s",
 )
 #: Default moving-average window of the filtered passenger jerk, s (``comfort.jerk_filter_window``).
 JERK_FILTER_WINDOW = 1.0
@@ -327,6 +327,14 @@ def _vehicle_extras(res: SimulationResult, roles: dict[str, str]) -> dict[str, A
     }
 
 
+def reslip_time(res: SimulationResult, clutch: str | None, lock: float | None) -> float | None:
+    """Time the lock-up clutch breaks away again after its first lock-up, s (None when it holds)."""
+    if clutch is None or lock is None:
+        return None
+    later = [e.t for e in res.events if e.element == clutch and e.mode != "stuck" and e.t > lock + 1e-9]
+    return float(later[0]) if later else None
+
+
 def compute_metrics(res: SimulationResult) -> dict[str, Any]:
     """The metrics of ``metrics.json`` (SI, units in key names), plus extras.
 
@@ -348,6 +356,7 @@ def compute_metrics(res: SimulationResult) -> dict[str, Any]:
     tw, jw = _window(t, jerk, t1)
     out: dict[str, Any] = {
         "lockup_time_s": lock,
+        "reslip_time_s": reslip_time(res, roles.get("lockup_clutch"), lock),
         "equilibrium_time_s": _equilibrium(res, roles),
         "peak_abs_jerk_m_s3": _peak(jw),
         "rms_jerk_m_s3": _rms(tw, jw),

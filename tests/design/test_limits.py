@@ -70,3 +70,41 @@ def test_roles_come_from_the_drive(laden):
     assert role(d, "clutch") == d.names["clutch"] and role(d, "pressure_command") == d.names["pressure_command"]
     with pytest.raises(ModelError, match="friction clutch"):
         role(build_drive(laden, "flexible"), "clutch")
+
+
+def test_an_undersized_clutch_is_infeasible_with_remedies_that_hold():
+    """Static capacity at p_max below the engine's peak torque: exit 3 before any solve, with the p_max and the
+    friction coefficient that hold (1 + lockup_margin) x the peak -- each meets it on the changed design."""
+    from dmu_control.core.errors import UndersizedClutch
+    from dmu_control.design.limits import evaluate_at_rest, hold_pressure
+
+    sc = load(resolve("railcar_laden"))
+    small = dataclasses.replace(sc, clutch=dataclasses.replace(sc.clutch, friction_coefficient=0.03))
+    with pytest.raises(UndersizedClutch) as err:
+        hold_pressure(build_drive(small, "lamellar", 1))
+    msg = str(err.value)
+    assert "below the engine's peak full-load torque of 2400 N m" in msg
+    p_bar = float(msg.split("clutch.max_pressure >= ")[1].split(" bar")[0])
+    f = float(msg.split("clutch.friction_coefficient >= ")[1].split()[0])
+    need = 1.3 * 2400.0
+    for changed in ({"max_pressure": (p_bar + 0.05) * BAR}, {"friction_coefficient": f + 0.0005}):
+        sc2 = dataclasses.replace(small, clutch=dataclasses.replace(small.clutch, **changed))
+        d2 = build_drive(sc2, "lamellar", 1)
+        p_hold = hold_pressure(d2)  # no error now, and the held capacity is the margin's
+        assert float(evaluate_at_rest(d2, p_hold)["cap"]["clutch"]) == pytest.approx(need, rel=1e-6)
+    # just below the advised friction coefficient the capacity at p_max misses the margin (the advice is tight)
+    sc3 = dataclasses.replace(small, clutch=dataclasses.replace(small.clutch, friction_coefficient=0.99 * f))
+    d3 = build_drive(sc3, "lamellar", 1)
+    assert hold_pressure(d3) == pytest.approx(sc3.clutch.max_pressure)
+
+
+def test_cli_optimize_on_an_undersized_clutch_exits_3_before_solving(tmp_path, capsys):
+    from dmu_control.cli import main
+
+    src = (resolve("railcar_laden")).read_text(encoding="utf-8")
+    f = tmp_path / "small.toml"
+    f.write_text(src.replace("friction_coefficient = 0.10", "friction_coefficient = 0.03"), encoding="utf-8")
+    assert main(["optimize", str(f), "--out", str(tmp_path / "o"), "--quiet"]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "would slip again after lock-up" in err[0] and "clutch.max_pressure >=" in err[0]
+    assert not (tmp_path / "o").exists()
