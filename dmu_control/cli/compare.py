@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from dmu_control.report.build import comparison_schedules, converter_schedule
     from dmu_control.report.device_figures import devices_figure
     from dmu_control.report.figures import overlay_figure, save
-    from dmu_control.studies.compare import compare, comparison_json, comparison_markdown
+    from dmu_control.studies.compare import BEST_RAMP_LABEL, compare, comparison_json, comparison_markdown
 
     sc = load_scenario(args)
     check_t_end(args, sc)
@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
                                 log=lambda m: progress(args, m))
     progress(args, "simulating the comparison cases")
     cases = compare(sc, gear, ramp=ramp, optimal=optimal, t_end=args.t_end, counterpart=other,
-                    converter_schedule=bridge)
+                    converter_schedule=bridge, ramp_label=BEST_RAMP_LABEL)
     head = {"scenario": sc.name, "gear": gear}
     if other is not None:
         head.update(counterpart=other.name, counterpart_scenario_hash=other.hash(),

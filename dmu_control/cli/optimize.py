@@ -37,10 +37,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="longest engagement time T_max, s (default optimization.t_max)")
     p.add_argument("--solver", choices=("ipopt", "fatrop"), default=None,
                    help="NLP solver (default optimization.solver)")
-    p.add_argument("--device", choices=("lamellar", "converter"), default="lamellar",
-                   help="the clutch engaged: the lamellar launch clutch (default) or the bridge clutch of a "
+    p.add_argument("--device", choices=("lamellar", "converter"), default=None,
+                   help="the clutch engaged: the lamellar launch clutch or the bridge clutch of a "
                         "torque-converter drive (needs a [converter] section; --t-max then counts from the "
-                        "bridge start)")
+                        "bridge start); default: converter for a scenario with a [converter], else lamellar")
     p.add_argument("--bridge-start", type=positive_float("--bridge-start", MAX_ENGAGEMENT_TIME_S), default=None,
                    metavar="S", help="converter: start of the bridge engagement on the command clock, s (default "
                                      "where the [pressure] schedule leaves its initial value)")
@@ -62,11 +62,12 @@ def run(args: argparse.Namespace) -> int:
     from dmu_control.report.ocp_figures import jerk_figure, pressure_figure, slip_power_figure, speeds_figure
 
     sc = load_scenario(args)
-    if args.device == "converter":
-        from dmu_control.design.converter_ocp import check_device
+    if args.device is None:
+        args.device = "converter" if sc.converter is not None else "lamellar"
+    from dmu_control.design.converter_ocp import check_device
 
-        check_device(sc, args.device)  # before any solve: one line, exit 2
-    elif args.bridge_start is not None:
+    check_device(sc, args.device)  # before any solve: one line, exit 2
+    if args.device != "converter" and args.bridge_start is not None:
         raise bad_cli("--bridge-start", "only with --device converter")
     w = weights_of(sc, args.w_jerk, args.w_energy, args.w_time)
     progress(args, f"optimising {sc.name} ({args.device}), gear {args.gear or sc.gearbox.gear} ({w.as_dict()})")

@@ -71,6 +71,11 @@ def check_device(sc: Scenario, device: str) -> None:
     """One-line input error unless ``device`` is known and the scenario has what it needs."""
     if device not in DEVICES:
         raise InputError(sc.source, "device", f"unknown device {device!r} (use {', '.join(DEVICES)})")
+    if device == "lamellar" and sc.converter is not None:
+        raise InputError(sc.source, "converter", "this scenario launches through its torque converter: its "
+                         "[clutch] is the bridge clutch (--device converter); a friction launch is designed on a "
+                         "scenario without a [converter]" + (f" (comparison.mechanical: {sc.comparison.mechanical})"
+                                                              if sc.comparison and sc.comparison.mechanical else ""))
     if device == "converter" and sc.converter is None:
         raise InputError(sc.source, "converter", "--device converter needs a [converter] section (the "
                          "scenario has no torque converter)")

@@ -33,7 +33,7 @@ from dmu_control.report import figures
 from dmu_control.report.document import Para, Pre, Section, Table, to_html, to_markdown
 from dmu_control.report.sections_comfort import comparison_section, duty_section, startup_section
 from dmu_control.report.sections_devices import devices_section
-from dmu_control.studies.compare import compare
+from dmu_control.studies.compare import BEST_RAMP_LABEL, compare
 
 Log = Callable[[str], None]
 
@@ -263,7 +263,8 @@ def build_report(sc: Scenario, out_dir: str, settings: ReportSettings | None = N
         # scenario's own schedules are not the friction launch's, so its report leaves the section out)
         other = load_counterpart(sc) if sc.converter is None else None
         all_cases = compare(sc, gear, ramp=ramp, optimal=optimal, counterpart=other,
-                            converter_schedule=converter_schedule(other, optimal=optimal is not None, log=log))
+                            converter_schedule=converter_schedule(other, optimal=optimal is not None, log=log),
+                            ramp_label=BEST_RAMP_LABEL)
         cases = [c for c in all_cases if c.result.drive.scenario is sc]
         sections.append(startup_section(st, sc, cases, _fig, lambda r: _decimated_columns(r, settings.decimate)))
         sections += ocp_secs

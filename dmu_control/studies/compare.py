@@ -62,6 +62,9 @@ CASE_LABELS = {
     "converter": "torque converter, bridge clutch on its schedule",
     "converter_optimal": "torque converter, optimal bridge schedule",
 }
+#: The ``lamellar_ramp`` label of the command line and the report, whose ramp is the best linear ramp of
+#: :func:`dmu_control.design.baselines.best_ramp`.
+BEST_RAMP_LABEL = "lamellar clutch, best linear ramp"
 #: The cases of the converter scenario (the others run on the friction-launch one).
 CONVERTER_CASES: tuple[str, ...] = ("converter", "converter_optimal")
 #: Longest run a case may take to reach the launch demand, s.
@@ -189,6 +192,9 @@ def verdict(metrics: dict[str, Any], sc: Scenario, idealisation: str | None = No
                        f"{stall / RPM:.0f} rpm, so a railcar cannot make this start-up")
     if lockup_expected and metrics.get("lockup_time_s") is None:
         reasons.append("the clutch does not lock up within the simulated time")
+    if metrics.get("reslip_time_s") is not None:
+        reasons.append(f"the clutch slips again at {metrics['reslip_time_s']:.3f} s after its lock-up at "
+                       f"{metrics['lockup_time_s']:.3f} s")
     demand = metrics.get("demand_speed_m_s")
     if demand_expected and demand and metrics.get("time_to_demand_speed_s") is None:
         reasons.append(f"the car does not reach the launch demand of {demand / KMH:.1f} km/h within "
@@ -273,7 +279,7 @@ def run_case(sc: Scenario, key: str, gear: int, schedule: PressureSchedule | Non
     m = compute_metrics(res)
     m.update(device_metrics(res, d))
     label = CASE_LABELS.get(key, key) + (IDEALISATION_LABEL if drive.starts_from_rest else "")
-    v = verdict(m, sc, drive.idealisation, lockup_expected=variant == "lamellar",
+    v = verdict(m, sc, drive.idealisation, lockup_expected=variant != "flexible",
                 demand_expected=t_end is None)
     return ComfortCase(key, label, res, m, v, drive.initial_conditions())
 
@@ -281,7 +287,8 @@ def run_case(sc: Scenario, key: str, gear: int, schedule: PressureSchedule | Non
 def compare(sc: Scenario, gear: int | None = None, *, ramp: PressureSchedule | None = None,
             optimal: PressureSchedule | None = None, t_end: float | None = None,
             counterpart: Scenario | None = None,
-            converter_schedule: PressureSchedule | None = None) -> list[ComfortCase]:
+            converter_schedule: PressureSchedule | None = None,
+            ramp_label: str | None = None) -> list[ComfortCase]:
     """The cases of the comparison, each on its own start-up (see the module docstring).
 
     Parameters
@@ -302,21 +309,33 @@ def compare(sc: Scenario, gear: int | None = None, *, ramp: PressureSchedule | N
         The other transmission of the same car
         (:func:`dmu_control.config.counterpart.load_counterpart`): with it, the friction cases run on
         whichever of the two has no ``[converter]`` and the ``converter`` case on the other.  Without
-        it, the cases of ``sc`` alone (``converter`` when ``sc`` has a converter).
+        it, the cases of ``sc`` alone: ``flexible`` and the lamellar cases, or for a converter scenario
+        ``flexible`` and the converter cases (its ``[clutch]`` is the bridge clutch, not a launch clutch).
     converter_schedule : PressureSchedule, optional
         The bridge clutch's optimal schedule (``optimize_schedule(conv, device="converter")``, as
         :func:`dmu_control.report.build.converter_schedule` computes it): adds the ``converter_optimal``
         case, the converter launch with that schedule.  Left out when None.
+    ramp_label : str, optional
+        The ``lamellar_ramp`` case's label (default "lamellar clutch, baseline ramp"; without ``ramp``
+        "lamellar clutch, the scenario's [pressure] schedule").
     """
     mech, conv = sc, (sc if sc.converter is not None else None)
     if counterpart is not None:
         mech, conv = (counterpart, sc) if sc.converter is not None else (sc, counterpart)
     demand = demand_speed(sc)  # the counterpart's is the same (checked when it was loaded)
     g = mech.gearbox.gear if gear is None else gear
-    cases = [run_case(mech, "flexible", g, None, t_end, demand),
-             run_case(mech, "lamellar_ramp", g, ramp, t_end, demand)]
-    if optimal is not None:
-        cases.append(run_case(mech, "lamellar_optimal", g, optimal, t_end, demand))
+    cases = [run_case(mech, "flexible", g, None, t_end, demand)]
+    # a converter scenario on its own has no friction launch: its [clutch] is the bridge clutch, and its
+    # [pressure] schedule the bridge's (the friction launch is its counterpart's, comparison.mechanical)
+    if mech is not conv:
+        ramp_case = run_case(mech, "lamellar_ramp", g, ramp, t_end, demand)
+        if ramp is None:
+            ramp_case.label = "lamellar clutch, the scenario's [pressure] schedule"
+        elif ramp_label is not None:
+            ramp_case.label = ramp_label
+        cases.append(ramp_case)
+        if optimal is not None:
+            cases.append(run_case(mech, "lamellar_optimal", g, optimal, t_end, demand))
     if conv is not None:
         cases.append(run_case(conv, "converter", conv.gearbox.gear, None, t_end, demand))
         if converter_schedule is not None:

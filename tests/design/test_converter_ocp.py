@@ -80,7 +80,8 @@ def _csv_columns(path):
 
 def test_cli_writes_the_contract_files_and_simulate_replays_the_lockup(tmp_path):
     out = tmp_path / "opt"
-    assert main(["optimize", SCENARIO, "--device", "converter", "--N", str(N), "--out", str(out), "--quiet"]) == 0
+    # (the converter scenario's default device: its [clutch] is the bridge clutch)
+    assert main(["optimize", SCENARIO, "--N", str(N), "--out", str(out), "--quiet"]) == 0
     for name in ("schedule.csv", "schedule.json", "trajectory.csv", "pressure.png", "speeds.png", "jerk.png",
                  "slip_power.png"):
         assert (out / name).is_file(), name
@@ -103,6 +104,10 @@ def test_device_converter_without_a_converter_is_one_line_exit_2(tmp_path, capsy
     assert main(["optimize", "railcar_laden", "--device", "converter", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "[converter]" in err and "Traceback" not in err, err
+    # and no friction launch through the bridge clutch of a converter scenario
+    assert main(["optimize", SCENARIO, "--device", "lamellar", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "bridge clutch" in err and "railcar_laden" in err, err
     assert not out.exists()
 
 

@@ -204,3 +204,17 @@ def test_converter_optimal_is_the_converter_launch_on_the_bridge_clutchs_optimum
     assert lock["opt"] is not None and lock["base"] is not None and lock["opt"] < lock["base"]
     slip = {k: float(c.result.energy["D:clutch"][-1]) for k, c in (("base", base), ("opt", opt))}
     assert slip["opt"] < slip["base"]
+
+
+def test_a_converter_scenario_alone_has_no_friction_launch_and_its_bridge_must_lock_up():
+    """Without its counterpart, a converter scenario's cases are the flexible idealisation and the converter: its
+    [clutch] is the bridge clutch, not a launch clutch.  A bridge that has not locked up by the end of the run
+    makes the converter case infeasible, as in ``simulate``."""
+    dhmu = shipped("railcar_dhmu")
+    cases = compare(dhmu)
+    assert [c.key for c in cases] == ["flexible", "converter"]
+    conv = cases[1]
+    assert conv.metrics["lockup_time_s"] is not None and conv.verdict["feasible"], conv.verdict
+    short = compare(dhmu, t_end=10.0)[1]  # the bridge starts at 14 s
+    assert short.metrics["lockup_time_s"] is None and not short.verdict["feasible"]
+    assert "does not lock up" in " ".join(short.verdict["reasons"])
