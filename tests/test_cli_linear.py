@@ -77,6 +77,11 @@ def test_bode_writes_frequency_response_and_peaks(tmp_path):
     for a, b in pairs:
         assert (out / f"bode_{a}_{b}.png").stat().st_size > 0 and (out / f"bode_{a}_{b}.svg").exists()
     assert _csv(out / "resonance_peaks.csv")[0].keys() == {"input", "output", "f_hz", "gain", "mag_db", "mode"}
+    # every peak is a resonance near an elastic mode, not a rounding-size bump at the grid's lowest frequency
+    # (Mk -> a and Mr -> dphi have one of 1e-5 dB at 0.049 Hz)
+    f_lo = min(float(r["f_hz"]) for r in rows)
+    assert all(p["f_hz"] > 10 * f_lo for p in peaks)
+    assert sorted(len([p for p in peaks if (p["input"], p["output"]) == pr]) for pr in pairs) == [2, 2, 2, 2]
 
 
 def test_campbell_writes_critical_speeds(tmp_path):
@@ -141,6 +146,7 @@ def _one_error_line(err: str) -> str:
     (["campbell", "railcar_laden", "--slopes", "--speed", "1800", "--load", "20000", "--out", "{tmp}/c"],
      "no equilibrium"),
     (["modal", "{singular}"], "singular mass matrix"),
+    (["bode", "railcar_laden", "--f-min", "10", "--f-max", "1", "--out", "{tmp}/x"], "--f-min: 10 Hz must be below"),
 ])
 def test_bad_input_exit_2_with_one_line(argv, cause, tmp_path, capsys):
     text = resolve("paper_dmmu").read_text()

@@ -84,6 +84,18 @@ def test_duty_command_errors_are_one_line(tmp_path, capsys):
     assert main(["duty", "paper_dmmu", "--launches", "2", "--interval", "60", "--out", str(tmp_path / "c"),
                  "--quiet"]) == 2  # no plate heat capacity given
     # a launch that stalls is no duty cycle: infeasible
+    capsys.readouterr()
     assert main(["duty", "railcar_laden", "--gear", "2", "--launches", "2", "--interval", "60",
                  "--out", str(tmp_path / "d"), "--quiet"]) == 3
     assert not (tmp_path / "d").exists()
+    assert "a lower gear than 2" in capsys.readouterr().err  # (in gear 1 there is none to advise)
+
+
+def test_duty_over_the_plate_limit_warns_on_stderr(tmp_path, capsys):
+    assert main(["duty", "railcar_laden", "--launches", "10", "--interval", "10", "--out", str(tmp_path / "a"),
+                 "--quiet"]) == 0
+    doc = json.loads((tmp_path / "a" / "duty.json").read_text())
+    err = capsys.readouterr().err.strip().splitlines()
+    assert doc["limit_exceeded"] and len(err) == 1
+    assert err[0].startswith("dmu-control: warning: plate temperature")
+    assert f"launch {doc['first_launch_over_limit']}" in err[0]

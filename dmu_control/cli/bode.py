@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import argparse
 
-from dmu_control.cli._common import add_scenario_arg, bounded_int, check_out, load_scenario, positive_float, progress
+from dmu_control.cli._common import (
+    add_scenario_arg,
+    bad_cli,
+    bounded_int,
+    check_out,
+    load_scenario,
+    positive_float,
+    progress,
+)
 from dmu_control.cli._linear_args import add_linear_args, linear_kwargs
 from dmu_control.core.limits import MAX_FREQUENCY_POINTS
 
@@ -45,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
     from dmu_control.report.figures import save
     from dmu_control.report.linear_figures import bode_figure
 
+    if args.f_min is not None and args.f_max is not None and args.f_min >= args.f_max:
+        raise bad_cli("--f-min", f"{args.f_min:g} Hz must be below --f-max ({args.f_max:g} Hz)")
     sc = load_scenario(args)
     lm = linear_model(sc, args.gear, **linear_kwargs(args, sc))
     progress(args, f"frequency response of {sc.name}, {args.clutch} drive, gear {lm.gear}")

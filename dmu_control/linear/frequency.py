@@ -127,9 +127,27 @@ def frequency_response_columns(data: Mapping[str, Any]) -> dict[str, list[Any]]:
     return cols
 
 
+#: A resonance peak rises at least this far above the higher of its two troughs (its prominence), dB.
+MIN_PROMINENCE_DB = 0.5
+
+
+def _prominence_db(g: np.ndarray, k: int) -> float:
+    """Height of the local maximum ``g[k]`` above the higher of the lowest points between it and the nearest
+    higher value on each side (or the end of the grid), dB."""
+    left = g[:k][::-1]
+    i = np.nonzero(left > g[k])[0]
+    lo_l = float(np.min(left[:i[0]] if i.size else left))
+    right = g[k + 1:]
+    i = np.nonzero(right > g[k])[0]
+    lo_r = float(np.min(right[:i[0]] if i.size else right))
+    base = max(lo_l, lo_r)
+    return math.inf if base <= 0 else 20.0 * math.log10(g[k] / base)
+
+
 def resonance_peaks(lm: LinearModel, data: Mapping[str, Any], modes: list[dict[str, Any]] | None = None
                     ) -> list[dict[str, Any]]:
-    """Local maxima of ``|H|`` on the grid, refined by a bounded 1-D search.
+    """Local maxima of ``|H|`` on the grid at least :data:`MIN_PROMINENCE_DB` above their troughs, refined by
+    a bounded 1-D search.
 
     Returns
     -------
@@ -147,6 +165,8 @@ def resonance_peaks(lm: LinearModel, data: Mapping[str, Any], modes: list[dict[s
         g = np.abs(data["H"][pr])
         for k in range(1, len(g) - 1):
             if not (g[k] > g[k - 1] and g[k] >= g[k + 1]) or g[k] <= 0:
+                continue
+            if _prominence_db(g, k) < MIN_PROMINENCE_DB:  # a bump of rounding size on a flat curve
                 continue
 
             def neg(lw: float, pr: tuple[str, str] = pr) -> float:

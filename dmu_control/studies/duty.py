@@ -116,11 +116,13 @@ def simulate_launch(sc: Scenario, gear: int | None = None, schedule: PressureSch
     InfeasibleDesign
         When the launch stalls the engine or does not lock up (a duty cycle of it means nothing).
     """
-    res = Simulator(build_drive(sc, "lamellar", gear, schedule=schedule)).run(t_end)
+    drive = build_drive(sc, "lamellar", gear, schedule=schedule)
+    res = Simulator(drive).run(t_end)
     m = compute_metrics(res)
     if m["stalled"]:
+        lower = f" or a lower gear than {drive.gear}" if drive.gear > 1 else ""
         raise InfeasibleDesign(f"{sc.name}: the launch stalls the engine at t = {m['stall_time_s']:.3f} s: "
-                               "no duty cycle of it (use a gentler schedule or a lower gear)")
+                               f"no duty cycle of it (use a gentler schedule{lower})")
     if m["lockup_time_s"] is None:
         raise InfeasibleDesign(f"{sc.name}: the clutch does not lock up within {res.t[-1]:g} s: no duty cycle of it "
                                "(a longer --t-end or a steeper schedule)")
