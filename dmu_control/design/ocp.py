@@ -304,10 +304,12 @@ class PressureOCP:
         # The model has kinks (full-load curve, governor saturation): IPOPT can end up hopping across one with
         # the cost settled to many digits.  A primal-feasible last iterate is usable; the replay then decides.
         usable = ok or (status == "Maximum_Iterations_Exceeded" and viol <= 1e-5)
+        t_solver = dt  # (CasADi records no t_wall_total unless asked to: the call's own wall time)
         dt += t_guess  # a cold solve's time includes building its guess
         return Solution(w=w, lam_x=lam_x, lam_g=r["lam_g"], f=float(r["f"][0]), status=status, success=ok,
                         usable=usable, violation=viol, iterations=int(st.get("iter_count", -1)), solve_time_s=dt,
-                        t_wall_solver_s=float(st.get("t_wall_total", dt) or dt), warm=warm, guess_time_s=t_guess)
+                        t_wall_solver_s=float(st.get("t_wall_total", t_solver) or t_solver), warm=warm,
+                        guess_time_s=t_guess)
 
     def _rebound(self, args: dict[str, Any], t_max: float | None, energy_limit: float | None) -> None:
         """Replace the engagement-time and/or slip-energy limit in the bounds of ``args`` (block layout
