@@ -158,8 +158,7 @@ def ramp_feasible(limits: EngagementLimits, m: dict[str, Any], res: SimulationRe
         bad.append("adhesion")
     if m["slip_energy_J"] > limits.slip_energy:
         bad.append("slip energy")
-    clutch = role(res.drive, "clutch")
-    if lk is not None and any(e.element == clutch and e.t > lk + 1e-9 for e in res.events):
+    if m.get("reslip_time_s") is not None:
         bad.append("clutch slips after lock-up")
     return bad
 

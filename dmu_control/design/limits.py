@@ -196,7 +196,7 @@ def _undersized(drive: Drive, c1: float, c2: float, peak: float, need: float) ->
     fixes = []
     p_need = cl.kiss_pressure + (need - c2) / (c1 - c2) * (cl.max_pressure - cl.kiss_pressure) if c1 > c2 else None
     f_need = cl.friction_coefficient * need / c1 if c1 > 0 else None
-    for key, value, text in ((("max_pressure", p_need, f"clutch.max_pressure >= {(p_need or 0.0) / BAR:.1f} bar")),
+    for key, value, text in (("max_pressure", p_need, f"clutch.max_pressure >= {(p_need or 0.0) / BAR:.1f} bar"),
                              ("friction_coefficient", f_need, f"clutch.friction_coefficient >= {f_need or 0.0:.3f}")):
         if value is None:
             continue

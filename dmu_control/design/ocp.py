@@ -46,7 +46,6 @@ from dmu_control.design.limits import (
     engagement_limits,
     hold_pressure,
     min_engine_speed,
-    role,
     settings,
     slip_energy_limit,
 )
@@ -468,10 +467,8 @@ def check_replay(ocp: PressureOCP, pred: dict[str, Any], res: SimulationResult, 
     elif abs(dt) > h:
         fails.append(f"lock-up at {lk:.4f} s in the replay vs {pred['engagement_time_s']:.4f} s predicted "
                      f"(more than one interval, {h * 1e3:.1f} ms)")
-    clutch = role(ocp.drive, "clutch")
-    later = [e for e in res.events if e.element == clutch and lk is not None and e.t > lk + 1e-9]
-    if later:
-        fails.append(f"the clutch slips again at {later[0].t:.3f} s after lock-up")
+    if full.get("reslip_time_s") is not None:
+        fails.append(f"the clutch slips again at {full['reslip_time_s']:.3f} s after lock-up")
     w_min = lim.min_engine_speed / RPM
     if full["min_engine_speed_rpm"] < w_min - 1.0:
         fails.append(f"engine speed {full['min_engine_speed_rpm']:.0f} rpm below stall + margin {w_min:.0f} rpm")
