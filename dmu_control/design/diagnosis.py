@@ -4,7 +4,7 @@ how much (:func:`diagnose`, the first half of the one-line advice of an exit 3).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 from dmu_control.config.scenario import Scenario
 from dmu_control.core.errors import InfeasibleDesign
@@ -15,7 +15,16 @@ from dmu_control.design.limits import min_engine_speed, slip_energy_limit
 _KJ = 1e3
 
 
-def diagnose(sc: Scenario, gear: int, t_max: float) -> tuple[str | None, float | None]:
+class Diagnosis(NamedTuple):
+    """What :func:`diagnose` found: the one line (None when a ramp within ``t_max`` meets every limit), the
+    fastest admissible ramp's engagement time, s (None without one), and the binding-limit clause alone."""
+
+    line: str | None
+    t_ramp: float | None
+    binding: str | None = None
+
+
+def diagnose(sc: Scenario, gear: int, t_max: float) -> Diagnosis:
     """One line naming the binding limit(s) of an infeasible design and what would make it feasible.
 
     The evidence is a grid of linear ramps simulated with ``t_max`` relaxed
@@ -31,16 +40,17 @@ def diagnose(sc: Scenario, gear: int, t_max: float) -> tuple[str | None, float |
     try:
         grid = ramp_grid(sc, gear, t_max=t_big)
     except InfeasibleDesign as exc:
-        return str(exc), None
+        return Diagnosis(str(exc), None)
     ok = [r for r in grid if r["feasible"]]
     if ok:
         T = min(r["engagement_time_s"] for r in ok)
         if T <= t_max:
-            return None, T
-        return (f"{where}; binding: engagement time (with the stall margin and the slip-energy limit); "
-                f"a feasible t_max is {math.ceil(T * 10) / 10:g} s (the fastest admissible linear ramp locks up "
-                f"in {T:.2f} s; the optimum may need less){lower}"), T
-    return f"{where}; {_binding(sc, grid, t_max, t_big)}{lower}", None
+            return Diagnosis(None, T)
+        binding = "binding: engagement time (with the stall margin and the slip-energy limit)"
+        return Diagnosis(f"{where}; {binding}; a feasible t_max is {math.ceil(T * 10) / 10:g} s (the fastest "
+                         f"admissible linear ramp locks up in {T:.2f} s; the optimum may need less){lower}", T, binding)
+    binding = _binding(sc, grid, t_max, t_big)
+    return Diagnosis(f"{where}; {binding}{lower}", None, binding)
 
 
 def _binding(sc: Scenario, grid: list[dict[str, Any]], t_max: float, t_big: float) -> str:

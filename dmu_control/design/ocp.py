@@ -552,12 +552,13 @@ ADVICE_T_MAX = 20.0
 
 def _verified_advice(sc: Scenario, gear: int | None, N: int | None, weights: Weights, t_max: float | None,
                      solver_options: Mapping[str, OptionValue] | None, energy_limit: float | None,
-                     why: str, t_ramp: float | None = None) -> str:
+                     why: str, t_ramp: float | None = None, binding: str | None = None) -> str:
     """One line: why the design is infeasible and what makes it feasible, each proposal verified by an
-    optimisation the replay confirms (``why`` is the diagnosis without a verified proposal).  The order of
-    the proposals is documented in docs/ocp.md ("Infeasible designs")."""
+    optimisation the replay confirms (``why`` is the diagnosis without a verified proposal, ``binding`` its
+    binding-limit clause, which leads a verified proposal too).  The order of the proposals is documented in
+    docs/ocp.md ("Infeasible designs")."""
     adv = _Advisor(sc, gear, N, weights, t_max, solver_options, energy_limit)
-    g, where = adv.gear, adv.where
+    g, where = adv.gear, adv.where + (f" ({binding})" if binding else "")
     found = adv.above_shortest(g)
     if found is not None:
         return (f"{where} (the shortest engagement is {found[0]:.2f} s); verified: t_max = {found[1]:g} s "
@@ -757,10 +758,10 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
         if not advise or ocp.device != "lamellar":
             t_user = ocp.limits.t_max - (ocp.limits.schedule_shift if ocp.device == "converter" else 0.0)  # as given
             raise InfeasibleDesign(f"{sc.name}, gear {ocp.gear}: no schedule within t_max = {t_user:g} s")
-        msg, t_ramp = diagnose(sc, ocp.gear, ocp.limits.t_max)
-        if msg is not None:
+        dg = diagnose(sc, ocp.gear, ocp.limits.t_max)
+        if dg.line is not None:
             raise InfeasibleDesign(_verified_advice(sc, ocp.gear, N, weights, ocp.limits.t_max, solver_options,
-                                                    energy_limit, msg, t_ramp))
+                                                    energy_limit, dg.line, dg.t_ramp, dg.binding))
     if not sol.usable:
         raise ModelError(f"{sc.name}: the NLP solver stopped without an optimum ({sol.status}, "
                          f"{sol.iterations} iterations)")

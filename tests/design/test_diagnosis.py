@@ -39,3 +39,16 @@ def test_ramps_that_each_break_two_limits_say_so(laden):
     msg = _binding(laden, grid, t_max=6.0, t_big=24.0)
     assert msg.startswith("no linear ramp locks up within 24 s keeping all but one of the limits")
     assert "the stall margin (600 rpm)" in msg and "the slip-energy limit (300 kJ)" in msg and "adhesion" in msg
+
+
+def test_the_binding_clause_leads_a_verified_proposal(monkeypatch):
+    """The diagnosis's binding limit is said with the verified remedy (a lower gear), not only without one."""
+    from dmu_control.design import ocp as O
+
+    laden = load(resolve("railcar_laden"))
+    monkeypatch.setattr(O._Advisor, "above_shortest", lambda self, gear: None)
+    monkeypatch.setattr(O._Advisor, "solves", lambda self, fallbacks=False, **kw: kw.get("gear") == 1)
+    msg = O._verified_advice(laden, 2, 50, O.Weights(), 5.9, None, None, "why", None,
+                             "binding: slip energy / clutch temperature: ...")
+    assert msg == ("railcar_laden, gear 2: no schedule locks up within t_max = 5.9 s within the limits (binding: "
+                   "slip energy / clutch temperature: ...); verified: gear 1 solves with t_max = 5.9 s (--gear 1)")
