@@ -127,8 +127,9 @@ def frequency_response_columns(data: Mapping[str, Any]) -> dict[str, list[Any]]:
     return cols
 
 
-#: A resonance peak rises at least this far above the higher of its two troughs (its prominence), dB.
-MIN_PROMINENCE_DB = 0.5
+#: A resonance peak rises at least this far above the higher of its two troughs (its prominence), dB: a
+#: rounding-size bump on a flat curve stands 1e-5 dB high, the weakest genuine peak of the shipped scenarios 0.23 dB.
+MIN_PROMINENCE_DB = 0.01
 
 
 def _prominence_db(g: np.ndarray, k: int) -> float:
