@@ -24,9 +24,10 @@ names of the pieces are re-exported here.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,7 +40,7 @@ from dmu_control.core.errors import InfeasibleDesign, InputError, ModelError, Un
 from dmu_control.core.units import BAR, RPM
 from dmu_control.design.baselines import guess_ramp
 from dmu_control.design.converter_ocp import AdviceSolvers, converter_advice, converter_guess, device_drive
-from dmu_control.design.diagnosis import diagnose
+from dmu_control.design.diagnosis import Remedy, diagnose
 from dmu_control.design.limits import (
     EngagementLimits,
     breakaway_pressure,
@@ -552,11 +553,12 @@ ADVICE_T_MAX = 20.0
 
 def _verified_advice(sc: Scenario, gear: int | None, N: int | None, weights: Weights, t_max: float | None,
                      solver_options: Mapping[str, OptionValue] | None, energy_limit: float | None,
-                     why: str, t_ramp: float | None = None, binding: str | None = None) -> str:
+                     why: str, t_ramp: float | None = None, binding: str | None = None,
+                     remedies: Sequence[Remedy] = ()) -> str:
     """One line: why the design is infeasible and what makes it feasible, each proposal verified by an
     optimisation the replay confirms (``why`` is the diagnosis without a verified proposal, ``binding`` its
-    binding-limit clause, which leads a verified proposal too).  The order of the proposals is documented in
-    docs/ocp.md ("Infeasible designs")."""
+    binding-limit clause, which leads a verified proposal too; ``remedies`` its changes of the scenario's
+    limits, tried last).  The order of the proposals is documented in docs/ocp.md ("Infeasible designs")."""
     adv = _Advisor(sc, gear, N, weights, t_max, solver_options, energy_limit)
     g, where = adv.gear, adv.where + (f" ({binding})" if binding else "")
     found = adv.above_shortest(g)
@@ -577,7 +579,15 @@ def _verified_advice(sc: Scenario, gear: int | None, N: int | None, weights: Wei
     if found is not None:
         return (f"{where} (the engagement takes at least {found[0]:.2f} s at full load); verified: "
                 f"t_max = {found[1]:g} s solves (--t-max {found[1]:g})")
-    return f"{why} (no verified remedy within t_max <= {ADVICE_T_MAX:g} s or a lower gear)"
+    for rem in remedies:  # the limits themselves, as the ramp grid suggests them
+        changed = dataclasses.replace(sc, **{sec: dataclasses.replace(getattr(sc, sec) or settings(sc), **kv)
+                                             for sec, kv in rem.changes.items()})
+        if _Advisor(changed, g, N, weights, rem.t_max or adv.t_max, solver_options, energy_limit).solves(
+                gear=g, t_max=rem.t_max or adv.t_max, fallbacks=True):
+            return f"{why}; verified: {rem.text} solves"
+    tried = "; ".join(rem.text for rem in remedies)
+    return (f"{why} (no verified remedy within t_max <= {ADVICE_T_MAX:g} s or a lower gear"
+            + (f"; tried in vain: {tried}" if tried else "") + ")")
 
 
 class _Advisor:
@@ -761,7 +771,7 @@ def optimize_schedule(sc: Scenario, gear: int | None = None, *, N: int | None = 
         dg = diagnose(sc, ocp.gear, ocp.limits.t_max)
         if dg.line is not None:
             raise InfeasibleDesign(_verified_advice(sc, ocp.gear, N, weights, ocp.limits.t_max, solver_options,
-                                                    energy_limit, dg.line, dg.t_ramp, dg.binding))
+                                                    energy_limit, dg.line, dg.t_ramp, dg.binding, dg.remedies))
     if not sol.usable:
         raise ModelError(f"{sc.name}: the NLP solver stopped without an optimum ({sol.status}, "
                          f"{sol.iterations} iterations)")
