@@ -66,9 +66,8 @@ def run(args: argparse.Namespace) -> int:
         st.write_json("duty.json", doc)
         save(duty_figure(dc), st.path("duty"))
     if dc.limit_exceeded:  # a warning whatever --quiet says, as for a launch over its limits
-        first = dc.to_json()["first_launch_over_limit"]
         print(f"dmu-control: warning: plate temperature {dc.peak_plate_temperature_K:.1f} K above the clutch's "
-              f"limit {sc.clutch.max_plate_temperature:.1f} K (first in launch {first})", file=sys.stderr)
+              f"limit {dc.limit_K:.1f} K (first in launch {doc['first_launch_over_limit']})", file=sys.stderr)
     progress(args, f"wrote {args.out}/duty.csv, duty.json, duty.png; peak plate temperature "
              f"{dc.peak_plate_temperature_K:.1f} K" + (" (above the limit)" if dc.limit_exceeded else ""))
     return 0

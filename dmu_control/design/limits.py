@@ -183,8 +183,13 @@ def hold_pressure(drive: Drive) -> float:
         raise UndersizedClutch(_undersized(drive, c1, c2, peak, need))
     if c1 <= need:
         return cl.max_pressure
-    # the static capacity is linear in the pressure above the kiss point
-    return cl.kiss_pressure + (need - c2) / (c1 - c2) * (cl.max_pressure - cl.kiss_pressure)
+    return _pressure_for(cl, need, c1, c2)
+
+
+def _pressure_for(cl: Clutch, capacity: float, c1: float, c2: float) -> float:
+    """Command pressure of a static ``capacity``, Pa, from the capacities ``c1`` at ``p_max`` and ``c2`` at the
+    kiss point (the static capacity is linear in the pressure above the kiss point; beyond ``p_max`` too)."""
+    return cl.kiss_pressure + (capacity - c2) / (c1 - c2) * (cl.max_pressure - cl.kiss_pressure)
 
 
 def _undersized(drive: Drive, c1: float, c2: float, peak: float, need: float) -> str:
@@ -194,7 +199,7 @@ def _undersized(drive: Drive, c1: float, c2: float, peak: float, need: float) ->
     sc = drive.scenario
     cl = _clutch(sc)
     fixes = []
-    p_need = cl.kiss_pressure + (need - c2) / (c1 - c2) * (cl.max_pressure - cl.kiss_pressure) if c1 > c2 else None
+    p_need = _pressure_for(cl, need, c1, c2) if c1 > c2 else None
     f_need = cl.friction_coefficient * need / c1 if c1 > 0 else None
     for key, value, text in (("max_pressure", p_need, f"clutch.max_pressure >= {(p_need or 0.0) / BAR:.1f} bar"),
                              ("friction_coefficient", f_need, f"clutch.friction_coefficient >= {f_need or 0.0:.3f}")):

@@ -580,8 +580,9 @@ def _verified_advice(sc: Scenario, gear: int | None, N: int | None, weights: Wei
         return (f"{where} (the engagement takes at least {found[0]:.2f} s at full load); verified: "
                 f"t_max = {found[1]:g} s solves (--t-max {found[1]:g})")
     for rem in remedies:  # the limits themselves, as the ramp grid suggests them
-        changed = dataclasses.replace(sc, **{sec: dataclasses.replace(getattr(sc, sec) or settings(sc), **kv)
-                                             for sec, kv in rem.changes.items()})
+        # (a remedy changes [clutch] only with a clutch; [optimization] may be left out of the file)
+        changed = dataclasses.replace(sc, **{sec: dataclasses.replace(
+            settings(sc) if sec == "optimization" else getattr(sc, sec), **kv) for sec, kv in rem.changes.items()})
         if _Advisor(changed, g, N, weights, rem.t_max or adv.t_max, solver_options, energy_limit).solves(
                 gear=g, t_max=rem.t_max or adv.t_max, fallbacks=True):
             return f"{why}; verified: {rem.text} solves"
